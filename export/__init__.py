@@ -1,0 +1,1 @@
+"""vitac.export: checkpoint -> one self-describing ONNX file, verified against PyTorch."""

@@ -1,0 +1,1 @@
+"""Runtime benchmarks for ``vitac bench`` (each module: ``run(options) -> BenchReport``)."""

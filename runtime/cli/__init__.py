@@ -1,0 +1,1 @@
+"""Runtime sub-commands of ``vitac`` (each module: ``add_arguments`` and ``run``)."""

@@ -1,0 +1,4 @@
+"""``python -m vitac`` is the ``vitac`` command."""
+from vitac.cli import main
+
+raise SystemExit(main())
