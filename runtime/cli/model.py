@@ -1,0 +1,90 @@
+"""``vitac model info MODEL.onnx [--json]``: print an exported model's metadata (torch-free).
+
+Reads the file's top level only (no inference session, no ``onnx`` package), validates the
+schema and the ``vitac_metadata`` document like the runtime does, and prints it as a table,
+or with ``--json`` as one JSON document on stdout:
+``{"path", "schema", "ir_version", "opsets", "producer", "size_bytes", "metadata"}``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from vitac.runtime.model_metadata import SCHEMA_KEY, ModelMetadata
+from vitac.runtime.policy import load_model_metadata
+
+__all__ = ["add_arguments", "run", "info_document", "info_table"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", required=True)
+    info = sub.add_parser("info", help="print the metadata of an exported ONNX model")
+    info.add_argument("model", type=Path, help="the .onnx file written by `vitac export`")
+    info.add_argument("--json", action="store_true", help="one JSON document on stdout")
+
+
+def info_document(path: Path) -> dict[str, Any]:
+    """The ``--json`` document of ``path``.
+
+    Raises:
+        ModelFileError, UnknownSchemaError, MetadataError: as :meth:`OnnxPolicy.load`.
+    """
+    metadata, header = load_model_metadata(path)
+    return {"path": str(path), "schema": header.metadata_props[SCHEMA_KEY], "ir_version": header.ir_version,
+            "opsets": header.opsets, "producer": header.producer, "size_bytes": path.stat().st_size,
+            "metadata": metadata.model_dump(mode="json")}
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (dict, list)):
+        return json.dumps(v, separators=(",", ":"))
+    return str(v)
+
+
+def info_table(doc: dict[str, Any]) -> str:
+    """Human-readable table of an :func:`info_document`."""
+    md = ModelMetadata.model_validate(doc["metadata"])
+    ex = md.export
+    rows = [
+        ("file", f"{doc['path']} ({doc['size_bytes'] / 1e6:.1f} MB)"),
+        ("schema", doc["schema"]),
+        ("onnx", f"IR {doc['ir_version']}, opsets {doc['opsets']}, producer {doc['producer']}"),
+        ("precision", f"{ex.precision} (batch {ex.batch}, exporter {ex.exporter}, torch {ex.torch})"),
+        ("created", f"{ex.created} from {ex.source}"),
+        ("code", f"vitac {md.code_version.vitac}, commit {md.code_version.git_commit}"
+                 f"{' (dirty)' if md.code_version.git_dirty else ''}"),
+        ("dataset", str(md.dataset_fingerprint)),
+        ("fps [Hz]", _fmt(md.fps)),
+        ("chunk_size", str(md.chunk_size)),
+        ("state_space", md.state_space),
+    ]
+    for cam, c in md.cameras.items():
+        pre = c.preprocessing
+        rows.append((f"camera {cam}", f"{c.width}x{c.height} RGB uint8; crop {pre.get('crop')}, "
+                                      f"resize {pre.get('size')} ({pre.get('interpolation')})"))
+    if ex.verification:
+        for key, val in ex.verification.items():
+            rows.append((f"verify {key}", _fmt(val)))
+    for key in sorted(md.policy_config):
+        rows.append((f"policy.{key}", _fmt(md.policy_config[key])))
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    n = md.normalisation
+    lines += ["", f"{'element':<16} {'state mean':>12} {'state std':>12} {'action mean':>12} {'action std':>12}"]
+    for i, name in enumerate(md.state_names):
+        lines.append(f"{name:<16} {n.state_mean[i]:>12.5g} {n.state_std[i]:>12.5g} "
+                     f"{n.action_mean[i]:>12.5g} {n.action_std[i]:>12.5g}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    doc = info_document(args.model)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(info_table(doc))
+    return 0

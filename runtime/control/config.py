@@ -1,0 +1,150 @@
+"""The tracing controller's settings, validated at construction (DESIGN.md "Runtime loop").
+
+Every threshold of the on-robot loop lives here with its unit and the reason for its
+default; ``vitac trace --config FILE`` loads one from YAML (:func:`vitac.runtime.config.load_config`).
+
+Defaults and how they were chosen:
+
+- ``completion_threshold = 0.95`` for ``completion_steps = 3`` consecutive policy steps:
+  the paper counts a trace as successful anywhere in the final 5 % of the length
+  (section IV-D), so 0.95 is the earliest completion that is already a success; three
+  steps (0.1 s at 30 Hz) reject a single-step spike of the completion head without
+  delaying the stop by more than ~4 cm of travel at 0.4 m/s. The simulator tests
+  (tests/runtime/control/test_control_loop_sim.py) exercise this rule end to end.
+- ``max_tcp_speed = 0.4`` m/s: the paper's follower limit (section V-A, "EE velocity
+  limited to 400 mm/s"). The rotation limit (1.5 rad/s) is ours: fast enough for every
+  re-orientation the tactile servo needs, slow enough that a wild quaternion cannot whip
+  the wrist.
+- ``contact_lost_frames = 10`` (0.33 s at 30 Hz): longer than the one- or two-frame
+  dropouts of contact extraction at the pad edge, shorter than the time the object needs
+  to leave the fingers once it has slipped.
+- ``stale_timeout_s = 0.2``: six frames at 30 Hz; a camera that stops delivering for longer
+  means the policy would act on a picture of the past.
+- ``manipulability_lambda_w = 0.2``: the paper's teleoperator alert (section IV-B, eq. 1,
+  "selected via grid search"); ``manipulability_floor_ratio = 0.05`` is our hard floor,
+  a quarter of the alert level, where IK steps become large and ill-conditioned.
+- Servo rate 250 Hz (ABB EGM's 4 ms cycle); Ruckig acceleration/jerk limits are ours (the
+  YuMi description gives none, see ``shared/reference/yumi-kinematics.md``).
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from vitac.runtime.config import ConfigModel
+
+__all__ = ["ControllerConfig", "TraceParams"]
+
+
+class ControllerConfig(ConfigModel):
+    """Settings of :class:`~vitac.runtime.control.tracing_controller.TracingController`.
+
+    Attributes:
+        servo_rate_hz: joint streaming rate in [Hz] (ABB EGM: 250).
+        policy_rate_hz: action rate in [Hz]; None = the model's fps (30 in the paper).
+        inference_mode: ``async`` (inference off the control thread, latency compensated)
+            or ``sync`` (what a synchronous ACT client does: the loop stalls for one whole
+            inference at every chunk boundary; for comparison only).
+        n_action_steps: actions executed per chunk before the next one takes over; None =
+            the whole chunk (the paper's setting, temporal aggregation off).
+        temporal_ensembling: ACT's temporal ensembling (query every step, average the
+            overlapping predictions with weights ``exp(-m i)``); off in the paper.
+        ensembling_coefficient: ``m`` of the ensembling weights [1/step].
+        latency_margin_steps: extra policy steps of head start when requesting the next
+            chunk, on top of the measured inference latency.
+        latency_prior_s: inference latency assumed until one is measured [s]; None =
+            measure one warm-up inference at start.
+        completion_threshold: predicted completion ``Î`` that counts as done, in [0, 1].
+        completion_steps: consecutive policy steps at or above the threshold to stop.
+        max_duration_s: longest run before a controlled stop [s].
+        max_tcp_speed: TCP translation speed limit [m/s] (paper V-A: 0.4).
+        max_tcp_angular_speed: TCP rotation speed limit [rad/s].
+        hold_arm: an arm kept still at its start posture whatever the policy says (the
+            holding arm); None = execute both arms' poses as the paper does.
+        gripper_mode: ``hold`` keeps the start grasp (tracing never opens the fingers);
+            ``policy`` executes the predicted openings.
+        ik_position_tolerance: IK residual accepted [m].
+        ik_rotation_tolerance: IK residual accepted [rad].
+        joint_limit_margin: targets are kept this far inside the joint limits [rad].
+        velocity_scale: fraction of the description's joint velocity limits Ruckig may use.
+        max_joint_acceleration: Ruckig acceleration limit per joint [rad/s^2].
+        max_joint_jerk: Ruckig jerk limit per joint [rad/s^3].
+        workspace_min: lower corner of the allowed TCP box in the robot base frame [m].
+        workspace_max: upper corner of the allowed TCP box [m].
+        contact_lost_frames: consecutive tactile frames without contact that fault.
+        stale_timeout_s: a camera frame older than this faults [s].
+        frozen_frames: consecutive byte-identical frames of a stream that fault.
+        deadline_factor: a servo period longer than this many nominal periods is a miss.
+        max_missed_deadlines: misses within one second that fault.
+        max_servo_gap_s: a single servo gap longer than this faults [s].
+        deadline_fault: whether missed deadlines fault (off only for the sync comparison).
+        manipulability_lambda_w: warning below ``lambda_w * w_max`` (paper IV-B).
+        manipulability_floor_ratio: fault below ``ratio * w_max``.
+        record: write every run as an episode file.
+        sim_inference_latency_s: in simulated-clock mode, the modelled inference latency
+            [s]; None = the measured wall time of each inference.
+    """
+
+    servo_rate_hz: float = Field(250.0, gt=0.0, le=2000.0)
+    policy_rate_hz: float | None = Field(None, gt=0.0, le=500.0)
+    inference_mode: Literal["async", "sync"] = "async"
+    n_action_steps: int | None = Field(None, ge=1)
+    temporal_ensembling: bool = False
+    ensembling_coefficient: float = Field(0.01, ge=0.0)
+    latency_margin_steps: int = Field(1, ge=0)
+    latency_prior_s: float | None = Field(None, ge=0.0)
+    completion_threshold: float = Field(0.95, gt=0.0, le=1.0)
+    completion_steps: int = Field(3, ge=1)
+    max_duration_s: float = Field(60.0, gt=0.0)
+    max_tcp_speed: float = Field(0.4, gt=0.0, le=1.5)
+    max_tcp_angular_speed: float = Field(1.5, gt=0.0, le=10.0)
+    hold_arm: Literal["left", "right"] | None = None
+    gripper_mode: Literal["hold", "policy"] = "hold"
+    ik_position_tolerance: float = Field(0.003, gt=0.0)
+    ik_rotation_tolerance: float = Field(0.03, gt=0.0)
+    joint_limit_margin: float = Field(0.01, ge=0.0)
+    velocity_scale: float = Field(0.6, gt=0.0, le=1.0)
+    max_joint_acceleration: float = Field(8.0, gt=0.0)
+    max_joint_jerk: float = Field(80.0, gt=0.0)
+    workspace_min: tuple[float, float, float] = (0.05, -0.6, 0.0)
+    workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.7)
+    contact_lost_frames: int = Field(10, ge=1)
+    stale_timeout_s: float = Field(0.2, gt=0.0)
+    frozen_frames: int = Field(30, ge=2)
+    deadline_factor: float = Field(1.5, gt=1.0)
+    max_missed_deadlines: int = Field(25, ge=1)
+    max_servo_gap_s: float = Field(0.1, gt=0.0)
+    deadline_fault: bool = True
+    manipulability_lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
+    manipulability_floor_ratio: float = Field(0.05, ge=0.0, lt=1.0)
+    record: bool = True
+    sim_inference_latency_s: float | None = Field(None, ge=0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> "ControllerConfig":
+        if any(lo >= hi for lo, hi in zip(self.workspace_min, self.workspace_max)):
+            raise ValueError(f"workspace_min {self.workspace_min} must be below workspace_max {self.workspace_max}")
+        if self.manipulability_floor_ratio >= self.manipulability_lambda_w:
+            raise ValueError(f"manipulability_floor_ratio {self.manipulability_floor_ratio} must be below "
+                             f"manipulability_lambda_w {self.manipulability_lambda_w}")
+        return self
+
+    @property
+    def servo_period(self) -> float:
+        """Servo period in [s]."""
+        return 1.0 / self.servo_rate_hz
+
+
+class TraceParams(ConfigModel):
+    """What a caller may set per trace (the REST ``POST /trace`` body).
+
+    Attributes:
+        object_label: free-form name of the object being traced (recorded in the episode).
+        completion_threshold: overrides the config's threshold for this run, in [0, 1].
+        max_duration_s: overrides the config's maximum duration for this run [s].
+    """
+
+    object_label: str | None = Field(None, max_length=200)
+    completion_threshold: float | None = Field(None, gt=0.0, le=1.0)
+    max_duration_s: float | None = Field(None, gt=0.0, le=3600.0)

@@ -1,0 +1,159 @@
+"""Yoshikawa manipulability and the near-singularity alert of the teleoperation aid (paper eq. 1).
+
+The index of one arm is
+
+    w(q) = sqrt(det(J(q) J(q)^T))                                   (paper eq. 1)
+
+with ``J`` the (6, 7) Jacobian of the arm's TCP. ``w`` does not depend on the frame the
+Jacobian is expressed in, nor on the reference point (both change ``J`` by a matrix of
+determinant 1), so the world-aligned TCP Jacobian of
+:meth:`~vitac.runtime.kinematics.YumiKinematics.jacobian` gives the same value as any other.
+Its unit is that of ``det(J J^T)^(1/2)`` with ``J`` mixing [m/rad] (linear rows) and [1]
+(angular rows): compare ``w`` only with ``w`` of the same robot.
+
+The alert (paper section III-B, "Teleoperator side") fires when ``w < lambda_w * w_max``
+with ``lambda_w = 0.2``. How ``w_max`` is obtained is the setting
+:attr:`ManipulabilityConfig.w_max_source`:
+
+- ``"sampled"`` (default): per arm, the largest ``w`` over ``samples`` joint configurations
+  drawn uniformly within the joint limits with the fixed ``seed``, computed once when the
+  monitor is built. A sampled maximum slightly underestimates the true one (by a few
+  percent with the default 20,000 samples on YuMi), which makes the alert slightly later,
+  never spurious.
+- ``"config"``: the fixed per-arm values of :attr:`ManipulabilityConfig.w_max` (e.g. a value
+  measured on the real set-up, or the paper's own maximum).
+- ``"running"``: the running maximum over the session, starting from ``w`` at the ready
+  posture, so the first readings do not alert merely because nothing larger was seen yet.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from vitac.runtime.config import ConfigModel
+from vitac.runtime.errors import InputError, describe_array
+from vitac.runtime.spaces import ARMS
+
+if TYPE_CHECKING:  # pragma: no cover
+    from vitac.runtime.kinematics import YumiKinematics
+
+__all__ = ["ManipulabilityConfig", "ManipulabilityReading", "ManipulabilityMonitor", "yoshikawa_manipulability",
+           "sample_max_manipulability"]
+
+
+def yoshikawa_manipulability(jacobian: np.ndarray) -> float:
+    """Yoshikawa index ``sqrt(det(J J^T))`` of a (6, n) Jacobian (paper eq. 1); 0 at a singularity.
+
+    Args:
+        jacobian: (6, n) Jacobian, n >= 6, linear rows in [m/rad], angular rows in [1].
+
+    Raises:
+        InputError: not a finite (6, n) array with n >= 6.
+    """
+    j = np.asarray(jacobian, dtype=float)
+    if j.ndim != 2 or j.shape[0] != 6 or j.shape[1] < 6 or not np.all(np.isfinite(j)):
+        raise InputError("jacobian", "finite (6, n >= 6)", describe_array(j))
+    det = float(np.linalg.det(j @ j.T))
+    return float(np.sqrt(det)) if det > 0.0 else 0.0
+
+
+class ManipulabilityConfig(ConfigModel):
+    """How the near-singularity alert is computed (paper section III-B).
+
+    Attributes:
+        lambda_w: alert ratio ``lambda_w``; alert when ``w < lambda_w * w_max`` (paper: 0.2).
+        w_max_source: ``"sampled"``, ``"config"`` or ``"running"`` (module docstring).
+        w_max: arm -> ``w_max`` used with ``w_max_source="config"``.
+        samples: number of random configurations per arm for ``"sampled"``.
+        seed: random seed for ``"sampled"``.
+    """
+
+    lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
+    w_max_source: Literal["sampled", "config", "running"] = "sampled"
+    w_max: dict[str, float] | None = None
+    samples: int = Field(20000, ge=10)
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _w_max_given(self) -> "ManipulabilityConfig":
+        if self.w_max is not None:
+            if set(self.w_max) != set(ARMS):
+                raise ValueError(f"w_max must name exactly the arms {ARMS}, got {sorted(self.w_max)}")
+            bad = {a: v for a, v in self.w_max.items() if not (np.isfinite(v) and v > 0.0)}
+            if bad:
+                raise ValueError(f"w_max values must be finite and > 0, got {bad}")
+        if self.w_max_source == "config" and self.w_max is None:
+            raise ValueError("w_max_source='config' needs w_max for both arms, e.g. {'left': 0.1, 'right': 0.1}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class ManipulabilityReading:
+    """One evaluation of the alert rule for both arms.
+
+    Attributes:
+        w: arm -> manipulability ``w(q)``.
+        w_max: arm -> the ``w_max`` in force.
+        ratio: arm -> ``w / w_max``.
+        alert: arm -> ``w < lambda_w * w_max``.
+    """
+
+    w: dict[str, float]
+    w_max: dict[str, float]
+    ratio: dict[str, float]
+    alert: dict[str, bool]
+
+    @property
+    def any_alert(self) -> bool:
+        """True when either arm is near a singularity."""
+        return any(self.alert.values())
+
+
+def sample_max_manipulability(kinematics: "YumiKinematics", arm: str, samples: int, seed: int) -> float:
+    """Largest ``w`` over ``samples`` uniform random configurations of ``arm`` within its limits."""
+    rng = np.random.default_rng(seed)
+    q = kinematics.ready_posture()
+    lo, up = kinematics.lower, kinematics.upper
+    sl = kinematics.arm_slice(arm)
+    draws = rng.uniform(lo[sl], up[sl], size=(samples, sl.stop - sl.start))
+    best = 0.0
+    for row in draws:
+        q[sl] = row
+        best = max(best, kinematics.manipulability(q, arm))
+    return best
+
+
+class ManipulabilityMonitor:
+    """Evaluates ``w < lambda_w * w_max`` for both arms (paper eq. 1 and section III-B).
+
+    Build once (``"sampled"`` costs a fraction of a second), then call :meth:`update` with each
+    joint reading; :attr:`w_max` says which maxima are in force.
+    """
+
+    def __init__(self, kinematics: "YumiKinematics", config: ManipulabilityConfig | None = None):
+        self.kinematics = kinematics
+        self.config = config if config is not None else kinematics.config.manipulability
+        c = self.config
+        if c.w_max_source == "config":
+            given = c.w_max or {}
+            self.w_max = {arm: float(given[arm]) for arm in ARMS}
+        elif c.w_max_source == "sampled":
+            self.w_max = {arm: sample_max_manipulability(kinematics, arm, c.samples, c.seed + i)
+                          for i, arm in enumerate(ARMS)}
+        else:
+            ready = kinematics.ready_posture()
+            self.w_max = {arm: kinematics.manipulability(ready, arm) for arm in ARMS}
+
+    def update(self, q: np.ndarray) -> ManipulabilityReading:
+        """Evaluate the alert at joint positions ``q`` (14,) [rad]; ``"running"`` also raises ``w_max``."""
+        w = {arm: self.kinematics.manipulability(q, arm) for arm in ARMS}
+        if self.config.w_max_source == "running":
+            for arm in ARMS:
+                self.w_max[arm] = max(self.w_max[arm], w[arm])
+        w_max = dict(self.w_max)
+        ratio = {arm: w[arm] / w_max[arm] if w_max[arm] > 0.0 else 0.0 for arm in ARMS}
+        alert = {arm: bool(w[arm] < self.config.lambda_w * w_max[arm]) for arm in ARMS}
+        return ManipulabilityReading(w=w, w_max=w_max, ratio=ratio, alert=alert)

@@ -1,0 +1,63 @@
+"""``vitac serve``: the on-robot daemon (``--sim`` for the embedded simulator)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from vitac.runtime.config import build_config, load_config
+from vitac.server.config import DaemonConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--config", type=Path, help="robot.yaml (see deploy/robot.example.yaml)")
+    src.add_argument("--sim", action="store_true", help="embedded default: simulated YuMi, object and sensors")
+    src.add_argument("--check-config", type=Path, metavar="FILE", help="validate a config file and exit")
+    parser.add_argument("--host", help="bind address (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default 8080)")
+    parser.add_argument("--model", type=Path, help="exported ONNX policy (default: the bundled sim policy)")
+    parser.add_argument("--policy", choices=["onnx", "expert"], help="'expert': the sim's scripted expert")
+    parser.add_argument("--object", help="sim object preset (default cable)")
+    parser.add_argument("--episodes-dir", type=Path, help="where runs are recorded")
+    parser.add_argument("--json-logs", action="store_true", help="JSON lines on stderr")
+
+
+def config_from_args(args: argparse.Namespace) -> DaemonConfig:
+    """The daemon config: the file (or the sim default) with command-line overrides applied."""
+    config = load_config(DaemonConfig, args.config) if args.config else build_config(DaemonConfig, {})
+    data = config.model_dump(mode="python")
+    if args.sim:
+        data["backend"] = "sim"
+    for key, value in (("model", args.model), ("policy", args.policy), ("episodes_dir", args.episodes_dir)):
+        if value is not None:
+            data[key] = value
+    if args.host is not None:
+        data["api"]["host"] = args.host
+    if args.port is not None:
+        data["api"]["port"] = args.port
+    if args.object is not None:
+        data["sim"]["object"] = args.object
+    if args.json_logs:
+        data["logging"]["json_lines"] = True
+    return build_config(DaemonConfig, data, args.config)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.check_config is not None:
+        config = load_config(DaemonConfig, args.check_config)
+        from vitac.server.auth import resolve_token
+        from vitac.server.daemon import check_bind
+
+        token, _ = resolve_token(config.api)
+        check_bind(config, token)
+        print(f"{args.check_config}: ok (backend {config.backend}, api {config.api.host}:{config.api.port})")
+        return 0
+    config = config_from_args(args)
+    from vitac.server.logs import configure_logging
+    from vitac.server.daemon import serve
+
+    configure_logging(config.logging.json_lines, config.logging.level)
+    return serve(config)
+
+

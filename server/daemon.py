@@ -1,0 +1,72 @@
+"""The on-robot daemon: the controller and the API in one process, served by uvicorn.
+
+SIGTERM/SIGINT: new requests stop, open streams end, any running trace gets a controlled
+stop (decelerate to rest, grasp held), the episode file is closed, then the process exits 0.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import uvicorn
+
+from vitac.runtime.errors import ConfigError
+from vitac.server.auth import resolve_token
+from vitac.server.config import DaemonConfig, is_loopback
+from vitac.server.main import build_app
+
+log = logging.getLogger("vitac.server")
+
+
+def check_bind(config: DaemonConfig, token: str | None) -> None:
+    """Refuse to bind a non-loopback address without a token.
+
+    Raises:
+        ConfigError: ``api.host`` is not loopback and no token is configured.
+    """
+    if token is None and not is_loopback(config.api.host):
+        raise ConfigError("api.host", config.api.host,
+                          "binding a non-loopback address needs a token (api.token, api.token_file or VITAC_API_TOKEN)")
+
+
+def build_controller(config: DaemonConfig) -> Any:
+    """The TracingController the config describes (simulator or ABB EGM backend)."""
+    from vitac.runtime.control import build_controller_from_config
+
+    return build_controller_from_config(config.model_dump(mode="python"))
+
+
+class _Server(uvicorn.Server):
+    """uvicorn.Server that starts a controlled stop as soon as a signal arrives."""
+
+    def __init__(self, config: uvicorn.Config, app: Any, controller: Any):
+        super().__init__(config)
+        self._app, self._controller = app, controller
+
+    def handle_exit(self, sig: int, frame: Any) -> None:
+        if not self._app.state.shutting_down.is_set():
+            log.info("signal %s: stopping any trace, then exiting", sig)
+            self._app.state.shutting_down.set()
+            threading.Thread(target=self._controller.stop, name="signal-stop", daemon=True).start()
+        super().handle_exit(sig, frame)
+
+
+def serve(config: DaemonConfig, controller: Any | None = None) -> int:
+    """Run the daemon until a signal; returns the exit status (0 after a clean shutdown)."""
+    token, source = resolve_token(config.api)
+    check_bind(config, token)
+    controller = controller or build_controller(config)
+    app = build_app(controller, config, token)
+    log.info("vitac daemon on http://%s:%d (auth: %s, backend: %s)", config.api.host, config.api.port,
+             source if token else "off (loopback only)", config.backend)
+    uv_config = uvicorn.Config(app, host=config.api.host, port=config.api.port, log_level="warning",
+                               access_log=False, timeout_graceful_shutdown=5, lifespan="off")
+    server = _Server(uv_config, app, controller)
+    try:
+        server.run()
+    finally:
+        controller.stop()
+        controller.close()
+        log.info("daemon stopped; episodes in %s", controller.episodes_dir)
+    return 0

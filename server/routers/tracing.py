@@ -1,0 +1,41 @@
+"""``POST /v1/tracing/start`` and ``/stop``, ``POST /v1/faults/reset`` (token required)."""
+from __future__ import annotations
+
+import threading
+
+from fastapi import APIRouter, Depends, Request, status
+
+from vitac.server.deps import get_controller, require_token
+from vitac.server.schemas import StartRequest, StartResponse, StateResponse
+
+router = APIRouter(tags=["tracing"], dependencies=[Depends(require_token)])
+
+_start_lock = threading.Lock()  # the controller refuses a second start; this keeps the reply ordered
+
+
+@router.post("/tracing/start", response_model=StartResponse, status_code=status.HTTP_202_ACCEPTED,
+             responses={409: {"description": "already running, fault latched, or start refused"}})
+def start(body: StartRequest, request: Request, controller=Depends(get_controller)) -> StartResponse:
+    """Start a trace. 409 with the current state when running, when a fault is latched, or
+    when the controller refuses (no tactile contact, no model)."""
+    from vitac.runtime.control import TraceParams
+
+    params = TraceParams(**body.model_dump())
+    with _start_lock:
+        episode_id = controller.start(params)
+    request.app.state.metrics.traces_started.inc()
+    return StartResponse(episode_id=episode_id, state=controller.status().state.value)
+
+
+@router.post("/tracing/stop", response_model=StateResponse)
+def stop(controller=Depends(get_controller)) -> StateResponse:
+    """Controlled stop (decelerate to rest, hold the grasp). Idempotent."""
+    controller.stop()
+    return StateResponse(state=controller.status().state.value)
+
+
+@router.post("/faults/reset", response_model=StateResponse)
+def reset_fault(controller=Depends(get_controller)) -> StateResponse:
+    """Clear a latched fault so a new trace may start."""
+    controller.reset_fault()
+    return StateResponse(state=controller.status().state.value)

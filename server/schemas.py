@@ -1,0 +1,57 @@
+"""Request and response bodies of the REST API (validated; 422 names the field)."""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class StartRequest(BaseModel):
+    """``POST /v1/tracing/start`` — every field optional; the controller's defaults apply."""
+
+    model_config = ConfigDict(extra="forbid")
+    object_label: str | None = Field(None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_. -]+$",
+                                     description="what is being traced (recorded; selects the sim preset)")
+    completion_threshold: float | None = Field(None, gt=0.0, le=1.0,
+                                               description="predicted completion that stops the trace")
+    max_duration_s: float | None = Field(None, gt=0.0, le=600.0, description="hard time limit [s]")
+
+
+class StartResponse(BaseModel):
+    episode_id: str
+    state: str
+
+
+class StateResponse(BaseModel):
+    state: str
+
+
+OutcomeLabel = Literal["success", "robot_collision", "early_stopping", "over_tracing", "object_dropping"]
+
+
+class OutcomeRequest(BaseModel):
+    """``PUT /v1/episodes/{id}/outcome`` — a person's verdict on a real trial (paper IV-D)."""
+
+    model_config = ConfigDict(extra="forbid")
+    outcome: OutcomeLabel
+    completion_ratio: float | None = Field(None, ge=0.0, le=1.5, description="||p_T - p_0|| / L if measured")
+    notes: str = Field("", max_length=2000)
+    labelled_by: str = Field("", max_length=128)
+
+
+class HealthResponse(BaseModel):
+    status: Literal["ok"]
+    version: str
+    state: str
+    auth: bool
+
+
+class EpisodeSummary(BaseModel):
+    id: str
+    file: str
+    object: str | None = None
+    frames: int | None = None
+    duration_s: float | None = None
+    outcome: dict[str, Any] | None = None
+    label: dict[str, Any] | None = None
+    error: str | None = None

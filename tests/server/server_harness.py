@@ -1,0 +1,79 @@
+"""A real uvicorn server on loopback around a simulated controller, for the server tests."""
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Iterator
+
+import httpx
+import uvicorn
+
+from vitac.runtime.config import build_config
+from vitac.server.config import DaemonConfig
+from vitac.server.main import build_app
+
+TOKEN = "test-token-0123456789abcdef"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def sim_config(episodes_dir: Path, **overrides) -> DaemonConfig:
+    data = {"backend": "sim", "policy": "expert", "episodes_dir": str(episodes_dir),
+            "sim": {"object": "cable", "seed": 0, "image_size": 64, "realtime": True},
+            "api": {"host": "127.0.0.1", "port": free_port(), "token": TOKEN}}
+    for key, value in overrides.items():
+        if isinstance(value, dict):
+            data.setdefault(key, {}).update(value)
+        else:
+            data[key] = value
+    return build_config(DaemonConfig, data)
+
+
+@contextlib.contextmanager
+def running_server(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[tuple[str, object]]:
+    """(base_url, controller) of a uvicorn server in a background thread; shut down on exit."""
+    from vitac.server.daemon import build_controller
+
+    controller = build_controller(config)
+    app = build_app(controller, config, token)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=config.api.port, log_level="warning",
+                                           lifespan="off", timeout_graceful_shutdown=2))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{config.api.port}"
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    try:
+        yield base, controller
+    finally:
+        app.state.shutting_down.set()
+        server.should_exit = True
+        thread.join(10)
+        controller.stop()
+        controller.close()
+
+
+def auth() -> dict[str, str]:
+    return {"Authorization": f"Bearer {TOKEN}"}
+
+
+def wait_state(client: httpx.Client, states: set[str], timeout: float = 60.0) -> dict:
+    """Poll /v1/status until its state is one of ``states``; returns the status document."""
+    deadline = time.monotonic() + timeout
+    doc = {}
+    while time.monotonic() < deadline:
+        doc = client.get("/v1/status").json()
+        if doc["state"] in states:
+            return doc
+        time.sleep(0.05)
+    raise TimeoutError(f"state stayed {doc.get('state')!r}, wanted {states}")
