@@ -38,12 +38,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from vitac.runtime.config import build_config
+from vitac.runtime.contact import ContactConfig, ContactExtractor, centre_weight
 from vitac.runtime.errors import EpisodeError, InputError, describe_array
 from vitac.runtime.tactile import TactilePad
 from vitac.runtime.transforms import pose_to_matrix
 
 if TYPE_CHECKING:  # pragma: no cover - typing only (episode.py imports this module)
-    from vitac.runtime.contact import ContactExtractor
     from vitac.runtime.episode import Episode
 
 __all__ = ["Labels", "LabelError", "completion_index", "hold_no_contact", "contact_to_world",
@@ -202,8 +203,6 @@ def episode_pad(episode: "Episode") -> TactilePad:
     present, else the :class:`TactilePad` defaults; either is resized to the stored tactile
     image size (the metric extent is kept).
     """
-    from vitac.runtime.config import build_config
-
     height, width = episode.image_size("tactile")
     data = episode.meta.extra.get("tactile_pad")
     pad = build_config(TactilePad, data, episode.path) if data else TactilePad()
@@ -237,14 +236,16 @@ def episode_transform_pad_to_tcp(episode: "Episode") -> np.ndarray:
     return _as_transform(KinematicsConfig().transform_pad_to_tcp[SLIDING_ARM], "transform_pad_to_tcp")
 
 
-def label_episode(episode: "Episode", extractor: "ContactExtractor | None" = None,
+def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
                   pad: TactilePad | None = None, transform_pad_to_tcp: Any = None,
                   fixed_point: np.ndarray | None = None) -> Labels:
     """Compute the labels of one episode (module docstring: pipeline, eqs. 4 and 6-8, rules).
 
     Args:
         episode: an open :class:`~vitac.runtime.episode.Episode`.
-        extractor: contact extractor; default ``ContactExtractor()`` with its default config.
+        extractor: contact extractor; default a ``ContactExtractor`` with the episode's
+            ``meta.extra["contact"]`` :class:`ContactConfig` when present (else the defaults)
+            and the file's tactile reference frame when it has one.
         pad: tactile pad geometry; default :func:`episode_pad`.
         transform_pad_to_tcp: pad pose in the sliding TCP frame (7-vector or 4x4); default
             :func:`episode_transform_pad_to_tcp`.
@@ -255,12 +256,13 @@ def label_episode(episode: "Episode", extractor: "ContactExtractor | None" = Non
         LabelError: the episode is empty or has no contact on any frame, or its traced length
             ``||p_T - p_0||`` is below 1 mm.
     """
-    from vitac.runtime.contact import ContactExtractor, centre_weight
-
     n = len(episode)
     if n == 0:
         raise LabelError(episode.path, "cannot label an episode with no frames")
-    extractor = extractor if extractor is not None else ContactExtractor()
+    if extractor is None:
+        data = episode.meta.extra.get("contact")
+        extractor = ContactExtractor(build_config(ContactConfig, data, episode.path) if data else None,
+                                     reference=episode.tactile_reference)
     pad = pad if pad is not None else episode_pad(episode)
     t_pad = (_as_transform(transform_pad_to_tcp, "transform_pad_to_tcp") if transform_pad_to_tcp is not None
              else episode_transform_pad_to_tcp(episode))

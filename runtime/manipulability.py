@@ -11,15 +11,17 @@ determinant 1), so the world-aligned TCP Jacobian of
 Its unit is that of ``det(J J^T)^(1/2)`` with ``J`` mixing [m/rad] (linear rows) and [1]
 (angular rows): compare ``w`` only with ``w`` of the same robot.
 
-The alert (paper section III-B, "Teleoperator side") fires when ``w < lambda_w * w_max``
+The alert (paper section IV-B, "Teleoperator side") fires when ``w < lambda_w * w_max``
 with ``lambda_w = 0.2``. How ``w_max`` is obtained is the setting
 :attr:`ManipulabilityConfig.w_max_source`:
 
 - ``"sampled"`` (default): per arm, the largest ``w`` over ``samples`` joint configurations
-  drawn uniformly within the joint limits with the fixed ``seed``, computed once when the
-  monitor is built. A sampled maximum slightly underestimates the true one (by a few
-  percent with the default 20,000 samples on YuMi), which makes the alert slightly later,
-  never spurious.
+  drawn uniformly within the joint limits with the fixed ``seed``, then improved by
+  ``refine_steps`` steps of random hill climbing (Gaussian steps of ``refine_step_rad``
+  annealed to a tenth, clamped to the limits) from the best sample; computed once when the monitor is built
+  (about 0.1 s). On the bundled YuMi this gives ``w_max`` = 0.0488 to 0.0492 depending on
+  the seed, within 1 % of the best value found with 100x more effort (0.0492); plain
+  sampling of 5,000 configurations gives 0.0482. An underestimate only makes the alert later.
 - ``"config"``: the fixed per-arm values of :attr:`ManipulabilityConfig.w_max` (e.g. a value
   measured on the real set-up, or the paper's own maximum).
 - ``"running"``: the running maximum over the session, starting from ``w`` at the ready
@@ -61,20 +63,24 @@ def yoshikawa_manipulability(jacobian: np.ndarray) -> float:
 
 
 class ManipulabilityConfig(ConfigModel):
-    """How the near-singularity alert is computed (paper section III-B).
+    """How the near-singularity alert is computed (paper section IV-B).
 
     Attributes:
         lambda_w: alert ratio ``lambda_w``; alert when ``w < lambda_w * w_max`` (paper: 0.2).
         w_max_source: ``"sampled"``, ``"config"`` or ``"running"`` (module docstring).
         w_max: arm -> ``w_max`` used with ``w_max_source="config"``.
         samples: number of random configurations per arm for ``"sampled"``.
+        refine_steps: hill-climbing steps after sampling for ``"sampled"`` (0 = none).
+        refine_step_rad: standard deviation of a hill-climbing step [rad].
         seed: random seed for ``"sampled"``.
     """
 
     lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
     w_max_source: Literal["sampled", "config", "running"] = "sampled"
     w_max: dict[str, float] | None = None
-    samples: int = Field(20000, ge=10)
+    samples: int = Field(2000, ge=10)
+    refine_steps: int = Field(1000, ge=0)
+    refine_step_rad: float = Field(0.1, gt=0.0)
     seed: int = 0
 
     @model_validator(mode="after")
@@ -112,22 +118,31 @@ class ManipulabilityReading:
         return any(self.alert.values())
 
 
-def sample_max_manipulability(kinematics: "YumiKinematics", arm: str, samples: int, seed: int) -> float:
-    """Largest ``w`` over ``samples`` uniform random configurations of ``arm`` within its limits."""
+def sample_max_manipulability(kinematics: "YumiKinematics", arm: str, samples: int, seed: int,
+                              refine_steps: int = 0, refine_step_rad: float = 0.05) -> float:
+    """Largest ``w`` of ``arm`` over ``samples`` uniform random configurations within its limits,
+    then ``refine_steps`` of random hill climbing from the best (module docstring)."""
     rng = np.random.default_rng(seed)
     q = kinematics.ready_posture()
-    lo, up = kinematics.lower, kinematics.upper
+    lo, up = kinematics.lower[kinematics.arm_slice(arm)], kinematics.upper[kinematics.arm_slice(arm)]
     sl = kinematics.arm_slice(arm)
-    draws = rng.uniform(lo[sl], up[sl], size=(samples, sl.stop - sl.start))
-    best = 0.0
-    for row in draws:
+    best, best_q = -1.0, q[sl].copy()
+    for row in rng.uniform(lo, up, size=(samples, 7)):
         q[sl] = row
-        best = max(best, kinematics.manipulability(q, arm))
+        w = kinematics.manipulability(q, arm)
+        if w > best:
+            best, best_q = w, row
+    scale = np.linspace(1.0, 0.1, refine_steps)[:, None]         # annealed step size
+    for step in rng.normal(0.0, refine_step_rad, size=(refine_steps, 7)) * scale:
+        q[sl] = np.minimum(np.maximum(best_q + step, lo), up)
+        w = kinematics.manipulability(q, arm)
+        if w > best:
+            best, best_q = w, q[sl].copy()
     return best
 
 
 class ManipulabilityMonitor:
-    """Evaluates ``w < lambda_w * w_max`` for both arms (paper eq. 1 and section III-B).
+    """Evaluates ``w < lambda_w * w_max`` for both arms (paper eq. 1 and section IV-B).
 
     Build once (``"sampled"`` costs a fraction of a second), then call :meth:`update` with each
     joint reading; :attr:`w_max` says which maxima are in force.
@@ -141,7 +156,8 @@ class ManipulabilityMonitor:
             given = c.w_max or {}
             self.w_max = {arm: float(given[arm]) for arm in ARMS}
         elif c.w_max_source == "sampled":
-            self.w_max = {arm: sample_max_manipulability(kinematics, arm, c.samples, c.seed + i)
+            self.w_max = {arm: sample_max_manipulability(kinematics, arm, c.samples, c.seed + i,
+                                                         c.refine_steps, c.refine_step_rad)
                           for i, arm in enumerate(ARMS)}
         else:
             ready = kinematics.ready_posture()

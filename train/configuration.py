@@ -88,6 +88,8 @@ class PolicyConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _check(self) -> "PolicyConfig":
+        if self.d_model % 4:
+            raise ValueError(f"d_model ({self.d_model}) must be a multiple of 4 (2D sinusoidal positions)")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
         for name in ("top_size", "tactile_size"):

@@ -126,7 +126,7 @@ def load_pretrained(model: ResNet18, path: str | Path) -> None:
         raise ConfigError("pretrained_backbone", str(path), "expected a state_dict (name -> tensor)")
     state = {k.removeprefix("module."): v for k, v in state.items()
              if not k.startswith("fc.") and not k.endswith("num_batches_tracked")}
-    own = model.state_dict()
+    own = {k: v for k, v in model.state_dict().items() if not k.endswith("num_batches_tracked")}
     missing = sorted(set(own) - set(state))
     shape = sorted(k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape))
     if missing or shape:

@@ -5,8 +5,11 @@
   from OrebroUniversity/yumi yumi_description, BSD-2-Clause). Every arm joint is revolute about the
   child frame z axis. Physical joint order per arm: 1, 2, 7, 3, 4, 5, 6 (ABB names the third "7").
   Finger joints are left out: the gripper opening is a separate scalar of the state vector.
-  TCP frames yumi_tcp_l / yumi_tcp_r: 0.130 m along the gripper_*_base z axis (between the finger
-  pads), same orientation as gripper_*_base (x = finger closing direction, z = out of the fingers).
+  TCP frames yumi_tcp_l / yumi_tcp_r: origin 0.130 m along the gripper_*_base z axis (between the
+  finger pads), rotated pi about gripper_*_base x: TCP x = finger closing direction (= gripper x),
+  TCP z points from the fingertips back towards the wrist. A gripper pointing straight down with its
+  closing direction along world x therefore has TCP orientation = identity (qw = 1), far from the
+  qw = 0 seam of the qw >= 0 quaternion convention (a z-out TCP pointing down sits exactly on it).
   Robot base frame = link "world" (table surface at z = 0).
 -->
 <robot name="yumi">
@@ -90,7 +93,7 @@
   <joint name="yumi_tcp_l_joint" type="fixed">
     <parent link="gripper_l_base"/>
     <child link="yumi_tcp_l"/>
-    <origin xyz="0 0 0.13" rpy="0 0 0"/>
+    <origin xyz="0 0 0.13" rpy="3.141592653589793 0 0"/>
   </joint>
   <!-- right arm -->
   <link name="yumi_link_1_r"/>
@@ -159,6 +162,6 @@
   <joint name="yumi_tcp_r_joint" type="fixed">
     <parent link="gripper_r_base"/>
     <child link="yumi_tcp_r"/>
-    <origin xyz="0 0 0.13" rpy="0 0 0"/>
+    <origin xyz="0 0 0.13" rpy="3.141592653589793 0 0"/>
   </joint>
 </robot>

@@ -66,9 +66,14 @@ def info_table(doc: dict[str, Any]) -> str:
         pre = c.preprocessing
         rows.append((f"camera {cam}", f"{c.width}x{c.height} RGB uint8; crop {pre.get('crop')}, "
                                       f"resize {pre.get('size')} ({pre.get('interpolation')})"))
-    if ex.verification:
-        for key, val in ex.verification.items():
-            rows.append((f"verify {key}", _fmt(val)))
+    for precision, report in (ex.verification or {}).items():
+        for source, errs in report.items():
+            if isinstance(errs, dict):
+                parts = [f"{out} max_abs {e['max_abs']:.3g} mean_abs {e['mean_abs']:.3g}"
+                         for out, e in errs.items() if isinstance(e, dict)]
+                rows.append((f"verify {precision} {source}", f"n={errs.get('n')}: " + "; ".join(parts)))
+        if isinstance(report, dict) and "ok" in report:
+            rows.append((f"verify {precision}", "passed" if report["ok"] else "FAILED (exported with errors)"))
     for key in sorted(md.policy_config):
         rows.append((f"policy.{key}", _fmt(md.policy_config[key])))
     width = max(len(k) for k, _ in rows)

@@ -1,0 +1,99 @@
+"""The int8 variant: onnxruntime static quantization (QDQ), calibrated on episode frames.
+
+For CPUs with fast int8 dot products (the Jetson Orin's Arm cores with SDOT/I8MM, x86 with
+AVX-VNNI or AVX512-VNNI), where int8 convolutions and matmuls run up to several times faster
+than fp32. Choices:
+
+- QDQ format, activations uint8 (asymmetric), weights int8 per output channel (U8S8: the
+  fast path of onnxruntime's MLAS kernels on x86 and Arm);
+- only ``Conv``, ``MatMul`` and ``Gemm`` are quantized (the ~57 GFLOP of the paper model are
+  all there); everything else stays float: the input normalisation and the action
+  de-normalisation (raw units), ``LayerNormalization``, ``Softmax``, the positional
+  additions, the residual ``Add``s and the completion ``Sigmoid``;
+- MinMax calibration over frames from episode files (preprocessed like the runtime does),
+  computed in groups of :data:`CALIBRATION_GROUP` frames to bound memory (the augmented
+  graph returns every activation; at 480x480 one frame's are ~1 GB).
+
+Its error is reported on *held-out* frames (other episodes than the calibration ones) and
+bounded by :data:`vitac.export.verify.TOLERANCES` ``["int8"]`` (mean action error <= 2 %
+of the action std, mean completion error <= 0.02).
+"""
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from vitac.export.fp16 import float32_nodes
+
+__all__ = ["QUANTIZED_OPS", "CALIBRATION_GROUP", "Int8Result", "quantize_int8"]
+
+QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
+CALIBRATION_GROUP = 4
+
+
+@dataclasses.dataclass
+class Int8Result:
+    """The quantized model, the float nodes it keeps, and the count of quantized ones."""
+
+    model: onnx.ModelProto
+    kept_float: dict[str, list[str]]
+    quantized_nodes: int
+    calibration_frames: int
+
+
+class _Reader:
+    """onnxruntime ``CalibrationDataReader`` over preprocessed episode frames (batch 1)."""
+
+    def __init__(self, frames: Sequence[tuple]):
+        self._frames = list(frames)
+        self._i = 0
+
+    def get_next(self):
+        if self._i >= len(self._frames):
+            return None
+        _, state, top, tactile = self._frames[self._i]
+        self._i += 1
+        return {"state": state[None].astype(np.float32), "top": top[None], "tactile": tactile[None]}
+
+    def rewind(self) -> None:
+        self._i = 0
+
+
+def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_range: bool = False) -> Int8Result:
+    """Static QDQ quantization of ``model`` calibrated on ``calibration`` frames.
+
+    Args:
+        model: the verified fp32 graph (not modified).
+        calibration: frames ``(name, state, top, tactile)`` from :func:`~vitac.export.frames.episode_frames`.
+        reduce_range: quantize weights to 7 bits (for x86 CPUs without VNNI, where the
+            u8 x s8 pair-sum instruction can saturate); off for VNNI and Arm.
+
+    Raises:
+        ValueError: no calibration frames.
+    """
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    if not calibration:
+        raise ValueError("int8 quantization needs calibration frames from episode files")
+    keep = float32_nodes(model)
+    exclude = sorted({n for names in keep.values() for n in names})
+    n_quant = sum(1 for n in model.graph.node if n.op_type in QUANTIZED_OPS and n.name not in exclude)
+    with tempfile.TemporaryDirectory(prefix="vitac-int8-") as tmp:
+        src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
+        onnx.save_model(model, src)
+        quantize_static(str(src), str(dst), _Reader(calibration), quant_format=QuantFormat.QDQ,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
+                        reduce_range=reduce_range, op_types_to_quantize=list(QUANTIZED_OPS),
+                        nodes_to_exclude=exclude, calibrate_method=CalibrationMethod.MinMax,
+                        extra_options={"CalibMaxIntermediateOutputs": CALIBRATION_GROUP,
+                                       "ActivationSymmetric": False, "WeightSymmetric": True})
+        quantized = onnx.load_model(dst)
+    quantized.ir_version = max(model.ir_version, 8)
+    keep["float ops"] = sorted({n.op_type for n in quantized.graph.node
+                                if n.op_type not in QUANTIZED_OPS + ("QuantizeLinear", "DequantizeLinear")})
+    return Int8Result(quantized, keep, n_quant, len(calibration))

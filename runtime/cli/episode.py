@@ -1,0 +1,134 @@
+"""``vitac episode info|show|recover``: inspect, picture and finalise episode files.
+
+- ``vitac episode info FILE [--json]``: schema, meta, length, duration, per-camera image size,
+  codec and stored bytes per frame, labels and completion range, outcome, events, sim and
+  prediction keys. ``--json`` prints one JSON document on stdout and nothing else.
+- ``vitac episode show FILE --out sheet.png [--frames N]``: a contact sheet
+  (:mod:`vitac.runtime.contact_sheet`), written atomically.
+- ``vitac episode recover FILE.partial [--out FILE]``: finalise a file a crash left behind
+  (:func:`vitac.runtime.episode.recover`).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vitac.runtime.episode import Episode, recover
+
+__all__ = ["add_arguments", "run", "episode_summary"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Sub-commands ``info``, ``show``, ``recover``."""
+    sub = parser.add_subparsers(dest="action", required=True)
+    info = sub.add_parser("info", help="print a summary of an episode file")
+    info.add_argument("file", type=Path)
+    info.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    info.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
+    show = sub.add_parser("show", help="write a contact sheet of frames with the contact drawn")
+    show.add_argument("file", type=Path)
+    show.add_argument("--out", type=Path, required=True, help="image file to write (.png)")
+    show.add_argument("--frames", type=int, default=8, help="number of evenly spaced frames (default 8)")
+    show.add_argument("--tile-height", type=int, default=240, help="image height in each tile [px]")
+    show.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
+    rec = sub.add_parser("recover", help="finalise a .partial file left by a crash")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("--out", type=Path, default=None, help="final name (default: FILE without .partial)")
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"median": 0.0, "mean": 0.0, "max": 0.0}
+    return {"median": float(np.median(values)), "mean": float(values.mean()), "max": float(values.max())}
+
+
+def episode_summary(ep: Episode) -> dict[str, Any]:
+    """Everything ``vitac episode info`` reports, as a JSON-able dict (sizes in [bytes])."""
+    m = ep.meta
+    cameras = {}
+    for cam in ep.cameras:
+        h, w = ep.image_size(cam)
+        sizes = ep.image_bytes(cam)
+        cameras[cam] = {"height": h, "width": w, "codec": ep.image_codec(cam),
+                        "bytes_per_frame": _stats(sizes), "raw_bytes_per_frame": h * w * 3,
+                        "compression_ratio": float(h * w * 3 / sizes.mean()) if sizes.size else None}
+    labels = None
+    if ep.labels is not None:
+        lab = ep.labels
+        labels = {"completion_min": float(lab.completion.min()) if len(lab) else None,
+                  "completion_max": float(lab.completion.max()) if len(lab) else None,
+                  "contact_fraction": float(lab.has_contact.mean()) if len(lab) else 0.0,
+                  "centre_weight_mean": float(lab.centre_weight.mean()) if len(lab) else None,
+                  "traced_length_m": lab.info.get("traced_length_m")}
+    kinds = collections.Counter(e.get("kind", "?") for e in ep.events)
+    attrs = ep.root_attrs
+    return {
+        "path": str(ep.path), "schema": ep.schema, "complete": ep.complete,
+        "recovered": bool(attrs.get("recovered", False)), "created_utc": attrs.get("created_utc"),
+        "meta": m.model_dump(mode="json"), "frames": len(ep), "duration_s": ep.duration_s,
+        "cameras": cameras, "labels": labels, "outcome": ep.outcome,
+        "events": {"count": len(ep.events), "kinds": dict(kinds)},
+        "sim_keys": sorted(ep.sim), "prediction_keys": sorted(ep.predictions),
+        "raw_actions": [k for k, v in (("cartesian", ep.action_cartesian), ("joint", ep.action_joint)) if v is not None],
+        "file_bytes": ep.path.stat().st_size,
+    }
+
+
+def _kb(x: float) -> str:
+    return f"{x / 1e3:.1f} kB"
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    m = s["meta"]
+    state = "complete" if s["complete"] else "PARTIAL (no closing mark)"
+    print(f"{s['path']}  ({s['schema']}, {state}{', recovered' if s['recovered'] else ''})")
+    print(f"  object       {m['object']} ({m['object_kind']}, {'sim' if m['sim'] else 'real'}), robot {m['robot']}, "
+          f"state space {m['state_space']}")
+    print(f"  frames       {s['frames']} at {m['fps']:g} Hz, {s['duration_s']:.2f} s")
+    for cam, c in s["cameras"].items():
+        ratio = f", {c['compression_ratio']:.1f}x" if c["compression_ratio"] else ""
+        print(f"  {cam:<12} {c['width']}x{c['height']} {c['codec']:<5} {_kb(c['bytes_per_frame']['median'])}/frame "
+              f"median (max {_kb(c['bytes_per_frame']['max'])}{ratio})")
+    lab = s["labels"]
+    if lab is None:
+        print("  labels       none (run `vitac label`)")
+    else:
+        length = f", traced {lab['traced_length_m']:.3f} m" if lab.get("traced_length_m") is not None else ""
+        print(f"  labels       completion {lab['completion_min']:.2f}..{lab['completion_max']:.2f}, contact on "
+              f"{100 * lab['contact_fraction']:.0f} % of frames, mean centre weight {lab['centre_weight_mean']:.2f}"
+              f"{length}")
+    print(f"  outcome      {json.dumps(s['outcome']) if s['outcome'] is not None else 'not recorded'}")
+    kinds = ", ".join(f"{k}: {n}" for k, n in s["events"]["kinds"].items())
+    print(f"  events       {s['events']['count']}" + (f" ({kinds})" if kinds else ""))
+    print(f"  sim          {', '.join(s['sim_keys']) or '-'}")
+    print(f"  predictions  {', '.join(s['prediction_keys']) or '-'}")
+    print(f"  raw actions  {', '.join(s['raw_actions']) or '-'}")
+    if m["notes"]:
+        print(f"  notes        {m['notes']}")
+    print(f"  file         {s['file_bytes'] / 1e6:.2f} MB")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``vitac episode ACTION``; returns the exit status."""
+    if args.action == "recover":
+        out = recover(args.file, args.out)
+        print(f"recovered {args.file} -> {out}")
+        return 0
+    with Episode.open(args.file, allow_partial=args.partial) as ep:
+        if args.action == "info":
+            summary = episode_summary(ep)
+            if args.json:
+                print(json.dumps(summary, indent=2))
+            else:
+                _print_summary(summary)
+            return 0
+        from vitac.runtime.contact_sheet import write_contact_sheet
+
+        out = write_contact_sheet(ep, args.out, frames=args.frames, tile_height=args.tile_height)
+        print(f"wrote {out} ({min(args.frames, len(ep))} frames of {len(ep)})")
+        return 0

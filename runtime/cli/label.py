@@ -1,0 +1,89 @@
+"""``vitac label DIR [--force] [--json]``: write contact and completion labels into episode files.
+
+Labels every complete episode file in ``DIR`` (or the single FILE given) with
+:func:`vitac.runtime.labels.label_episode` and stores them with
+:func:`vitac.runtime.episode.write_labels` (atomic). Files already labelled are skipped
+unless ``--force``. A file that cannot be labelled (no contact on any frame, unreadable) is
+reported and the others go on; the exit status is 1 if any failed. A progress bar goes to
+stderr; with ``--json`` stdout carries one JSON document and nothing else.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from vitac.runtime.episode import Episode, list_episodes, write_labels
+from vitac.runtime.errors import EpisodeError, VitacError
+
+__all__ = ["add_arguments", "run", "label_files"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``DIR``, ``--force``, ``--json``, ``--contact-config``."""
+    parser.add_argument("path", type=Path, help="directory of episode files (or one file)")
+    parser.add_argument("--force", action="store_true", help="relabel files that already have labels")
+    parser.add_argument("--json", action="store_true", help="one JSON summary document on stdout")
+    parser.add_argument("--contact-config", type=Path, default=None,
+                        help="YAML ContactConfig for the contact extractor (default: the episode's "
+                             "meta extra['contact'] if any, else ContactConfig defaults)")
+
+
+def _files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    if not path.exists():
+        raise EpisodeError(path, "does not exist")
+    return list_episodes(path)
+
+
+def label_files(files: list[Path], *, force: bool = False, contact_config: Path | None = None,
+                progress: bool = True) -> dict[str, Any]:
+    """Label ``files``; returns ``{"labelled": [...], "skipped": [...], "failed": [...]}`` entries."""
+    from vitac.runtime.config import load_config
+    from vitac.runtime.contact import ContactConfig, ContactExtractor
+    from vitac.runtime.labels import label_episode
+
+    config = load_config(ContactConfig, contact_config) if contact_config is not None else None
+    out: dict[str, list] = {"labelled": [], "skipped": [], "failed": []}
+    for path in tqdm(files, desc="labelling", unit="episode", disable=None if progress else True):
+        t0 = time.perf_counter()
+        try:
+            with Episode.open(path) as ep:
+                if ep.labels is not None and not force:
+                    out["skipped"].append({"path": str(path), "reason": "already labelled (use --force)"})
+                    continue
+                extractor = ContactExtractor(config) if config is not None else None
+                labels = label_episode(ep, extractor=extractor)
+            write_labels(path, labels)
+        except VitacError as exc:
+            out["failed"].append({"path": str(path), "error": str(exc)})
+            continue
+        info = labels.info
+        out["labelled"].append({
+            "path": str(path), "frames": len(labels), "contact_fraction": info["contact_fraction"],
+            "traced_length_m": info["traced_length_m"], "first_contact_frame": info["first_contact_frame"],
+            "final_frame": info["final_frame"], "seconds": time.perf_counter() - t0})
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``vitac label``; returns 0 when every file was labelled or skipped, 1 otherwise."""
+    files = _files(args.path)
+    summary = label_files(files, force=args.force, contact_config=args.contact_config)
+    summary["files"] = len(files)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for e in summary["labelled"]:
+            print(f"labelled {e['path']}: {e['frames']} frames, contact on {100 * e['contact_fraction']:.0f} %, "
+                  f"traced {e['traced_length_m']:.3f} m")
+        for e in summary["failed"]:
+            print(f"FAILED   {e['path']}: {e['error']}")
+        print(f"{len(files)} file(s): {len(summary['labelled'])} labelled, {len(summary['skipped'])} skipped "
+              f"(already labelled), {len(summary['failed'])} failed")
+    return 1 if summary["failed"] else 0

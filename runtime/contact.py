@@ -1,0 +1,363 @@
+"""Tactile contact extraction and the centre weight (paper section IV-C, "Local Center Loss").
+
+The paper localises the contact point ``p_t^tac = (u, v)`` "via classical image
+processing": grayscale conversion, thresholding and Gaussian filtering give a contact mask,
+whose largest contour is fitted with an ellipse (preferred) or characterised by PCA. The
+centre weight of eq. 4, ``w_t = exp(-||p_t^tac - c|| / ||c||)``, turns it into the
+per-sample weight of the local centre loss (eq. 5).
+
+:class:`ContactExtractor` implements that pipeline for GelSight-type images (an illuminated
+gel with colour gradients from the side LEDs, optional dark dot markers, and the object's
+imprint, brighter or darker than the gel):
+
+1. grayscale (ITU-R BT.601 weights, ``cv2.COLOR_RGB2GRAY``);
+2. exact 2x box downscaling (``cv2.INTER_AREA``) until the image is about
+   ``working_size_px`` wide — 480 px frames are processed at 120 px, which is what makes
+   the 0.5 ms budget; coordinates map back exactly (``u = f * u_w + (f - 1) / 2``);
+3. the imprint signal: the difference to a reference frame of the untouched gel when one
+   is set (this cancels illumination gradients and markers, the way real sensors are used),
+   else to the gel estimated by a grey opening/closing much wider than an imprint
+   (``background="tophat"``);
+4. threshold of that signal (``polarity``: brighter, darker, or either), Gaussian filter of
+   the mask (removes marker-sized specks and noise, closes small gaps), contours;
+5. the largest contour, if its area is at least ``min_area_fraction`` of the image, is
+   fitted with an ellipse (``cv2.fitEllipse``, at least 5 points). A contour that touches
+   the image border (a band crossing the pad) or for which the fit is degenerate is
+   characterised by PCA of its region instead: a least-squares ellipse through a clipped
+   outline is biased (up to ~9 px at 480 px on bands crossing the pad), whereas the region
+   centroid of a band crossing two opposite sides is exactly the midpoint of its centre
+   line, and its principal axis is the band direction (to < 1.5 deg for bands up to ~1/4
+   of the pad wide).
+
+"No contact" (nothing above threshold, or only specks smaller than the minimum area) is
+returned as ``None``, never as a guessed point.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from vitac.runtime.config import ConfigModel
+from vitac.runtime.errors import InputError, describe_array
+
+__all__ = ["ContactConfig", "Contact", "ContactExtractor", "centre_weight", "draw_contact"]
+
+_COARSE = 4  # the gel estimate without a reference is computed 4x coarser than the working image
+
+
+class ContactConfig(ConfigModel):
+    """Settings of the contact pipeline; lengths in [px] of the input tactile image.
+
+    Attributes:
+        polarity: ``"bright"`` (imprint brighter than the gel), ``"dark"`` (darker) or
+            ``"auto"`` (either: the absolute difference).
+        threshold: minimum imprint signal in [grey levels] (difference to the reference
+            frame or to the fitted illumination, at the working resolution).
+        relative_threshold: optional extra threshold as a fraction of the strongest signal
+            in the frame (``max(threshold, relative_threshold * peak)``); 0 disables it.
+        blur_sigma_px: standard deviation of the Gaussian filter applied to the thresholded
+            mask in [px]; specks much smaller than it (markers, noise) vanish. 0 disables it.
+        min_area_fraction: smallest contact area as a fraction of the image area; smaller
+            regions are "no contact".
+        working_size_px: the image is halved (exact 2x box filter) while both sides stay at
+            least this large; 120 suits a 480 px pad.
+        background: gel model used when no reference frame is set: ``"tophat"`` (grey
+            opening/closing, which keeps smooth illumination and removes imprints narrower
+            than ``background_size_px``) or ``"constant"`` (the median grey level).
+        background_size_px: side of the ``"tophat"`` square in [px]; imprints must be
+            narrower than about 0.7 of it to be found without a reference frame.
+        min_ellipse_points: fewest contour points for an ellipse fit (at least 5).
+    """
+
+    polarity: Literal["auto", "bright", "dark"] = "auto"
+    threshold: float = Field(15.0, gt=0, le=255)
+    relative_threshold: float = Field(0.0, ge=0, lt=1)
+    blur_sigma_px: float = Field(6.0, ge=0, le=100)
+    min_area_fraction: float = Field(0.002, gt=0, lt=1)
+    working_size_px: int = Field(120, ge=8)
+    background: Literal["tophat", "constant"] = "tophat"
+    background_size_px: float = Field(200.0, gt=0)
+    min_ellipse_points: int = Field(5, ge=5)
+
+
+@dataclasses.dataclass(frozen=True)
+class Contact:
+    """One tactile contact in input-image pixels.
+
+    Attributes:
+        u, v: contact pixel [px] (``u`` column, ``v`` row, pixel centres at integers).
+        angle_rad: major-axis direction w.r.t. ``+u`` (towards ``+v``), in (-pi/2, pi/2].
+        major_px, minor_px: full axis lengths of the fitted (or moment-equivalent) ellipse [px].
+        area_px: contact region area in [px^2].
+        method: ``"ellipse"`` (``cv2.fitEllipse`` on the contour) or ``"pca"`` (region moments).
+    """
+
+    u: float
+    v: float
+    angle_rad: float
+    major_px: float
+    minor_px: float
+    area_px: float
+    method: str
+
+    @property
+    def uv(self) -> np.ndarray:
+        """The contact pixel ``(u, v)`` as a float array [px]."""
+        return np.array([self.u, self.v])
+
+
+def _wrap_axis(angle: float) -> float:
+    """An axis direction [rad] wrapped into (-pi/2, pi/2]."""
+    a = math.fmod(angle + math.pi / 2, math.pi)
+    if a <= 0:
+        a += math.pi
+    return a - math.pi / 2
+
+
+def _check_image(name: str, image: object) -> np.ndarray:
+    if not isinstance(image, np.ndarray):
+        raise InputError(name, "a numpy uint8 array (H, W, 3) RGB or (H, W) grey", type(image).__name__)
+    if image.dtype != np.uint8:
+        raise InputError(name, "dtype uint8 (H, W, 3) RGB or (H, W) grey", describe_array(image))
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise InputError(name, "shape (H, W, 3) RGB or (H, W) grey", describe_array(image))
+    if image.shape[0] < 8 or image.shape[1] < 8:
+        raise InputError(name, "an image at least 8 x 8 px", describe_array(image))
+    return image
+
+
+class ContactExtractor:
+    """Tactile image -> :class:`Contact` or ``None`` (paper section IV-C).
+
+    Args:
+        config: pipeline settings (defaults suit GelSight-like images).
+        reference: optional frame of the untouched gel, same shape as the images to come.
+    """
+
+    def __init__(self, config: ContactConfig | None = None, reference: np.ndarray | None = None):
+        self.config = config if config is not None else ContactConfig()
+        self._reference_shape: tuple[int, ...] | None = None
+        self._reference_work: np.ndarray | None = None
+        self._basis: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        if reference is not None:
+            self.set_reference(reference)
+
+    # ---------------------------------------------------------------- reference frame
+    @property
+    def reference_shape(self) -> tuple[int, ...] | None:
+        """Shape of the reference frame in use, or None."""
+        return self._reference_shape
+
+    def set_reference(self, image: np.ndarray) -> None:
+        """Use ``image`` (the untouched gel, RGB uint8 (H, W, 3)) as the background.
+
+        Later frames must have the same shape. Raises InputError on a bad image.
+        """
+        image = _check_image("reference", image)
+        work, _ = self._to_working(image)
+        self._reference_work = work.astype(np.float32)
+        self._reference_shape = image.shape
+
+    def clear_reference(self) -> None:
+        """Go back to fitting the illumination in every frame."""
+        self._reference_work, self._reference_shape = None, None
+
+    # ---------------------------------------------------------------- pipeline
+    def _to_working(self, image: np.ndarray) -> tuple[np.ndarray, int]:
+        """Grey image at the working resolution (uint8) and the downscale factor ``f``."""
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+        f = 1
+        n = self.config.working_size_px
+        while grey.shape[0] // 2 >= n and grey.shape[1] // 2 >= n:
+            h, w = grey.shape[0] // 2 * 2, grey.shape[1] // 2 * 2
+            grey = cv2.resize(grey[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+            f *= 2
+        return grey, f
+
+    def _background(self, grey: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray, str]:
+        """Gel estimates (lower, upper), float32 (h, w), and the likelier polarity, without a reference.
+
+        ``"tophat"``: the grey opening (under bright imprints) and closing (over dark ones)
+        of the image with a square of side ``background_size_px``, after a 5x5 median that
+        removes markers, computed on a 4x coarser grid and upsampled bilinearly:
+        illumination gradients and vignetting pass, imprints narrower than the square are
+        removed. An opening is only right for bright imprints (a dark one spreads in it, and
+        vice versa), so the polarity is decided first against a median of the same size,
+        which is unbiased for both: the side with the larger above-threshold signal mass.
+        ``"constant"``: the median grey level, for both.
+        """
+        thr = self.config.threshold
+        despeckled = cv2.medianBlur(grey, 5)
+        if self.config.background == "constant":
+            level = float(np.median(despeckled))
+            flat = np.full(grey.shape, level, np.float32)
+            r = despeckled.astype(np.float32) - level
+        else:
+            h, w = grey.shape
+            hc, wc = max(1, h // _COARSE), max(1, w // _COARSE)
+            coarse = cv2.resize(despeckled, (wc, hc), interpolation=cv2.INTER_AREA)
+            k = max(3, int(round(self.config.background_size_px / (f * w / wc))) | 1)
+            kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+            # replicated borders (padded by hand: morphologyEx ignores borderType here); clipped
+            # windows would lift the closing where the gel darkens outwards, and vice versa
+            pad = k // 2
+            padded = cv2.copyMakeBorder(coarse, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+            opened = cv2.morphologyEx(padded, cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
+            closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
+            median = cv2.medianBlur(padded, min(k, 255))[pad:pad + hc, pad:pad + wc]
+            lower = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+            upper = cv2.resize(closed, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+            r = coarse.astype(np.float32) - median.astype(np.float32)
+            flat = None
+        bright, dark = float(r[r > thr].sum()), float(-r[r < -thr].sum())
+        polarity = "bright" if bright >= dark else "dark"
+        if flat is not None:
+            return flat, flat, polarity
+        return lower, upper, polarity
+
+    def contact_mask(self, tactile: np.ndarray) -> tuple[np.ndarray, int]:
+        """The filtered contact mask (uint8 0/255, working resolution) and the downscale factor.
+
+        Exposed for inspection and visualisation; :meth:`extract` is the API.
+        """
+        tactile = _check_image("tactile", tactile)
+        cfg = self.config
+        if self._reference_shape is not None and tactile.shape != self._reference_shape:
+            raise InputError("tactile", f"the reference frame's shape {self._reference_shape}", describe_array(tactile))
+        grey, f = self._to_working(tactile)
+        grey_f = grey.astype(np.float32)
+        if self._reference_work is not None:
+            diff = grey_f - self._reference_work
+            signal = {"bright": diff, "dark": -diff}.get(cfg.polarity)
+            if signal is None:
+                signal = np.abs(diff)
+        else:
+            lower, upper, polarity_hint = self._background(grey, f)
+            polarity = polarity_hint if cfg.polarity == "auto" else cfg.polarity
+            signal = grey_f - lower if polarity == "bright" else upper - grey_f
+        thr = cfg.threshold
+        if cfg.relative_threshold > 0:
+            thr = max(thr, cfg.relative_threshold * float(signal.max()))
+        mask = (signal > thr).view(np.uint8)
+        sigma = cfg.blur_sigma_px / f
+        if sigma >= 0.3:  # float32: OpenCV's bit-exact uint8 Gaussian is 4x slower
+            k = 2 * int(math.ceil(3 * sigma)) + 1
+            mask = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_REPLICATE)
+            mask = (mask > 0.5).view(np.uint8)
+        return mask * np.uint8(255), f
+
+    def extract(self, tactile: np.ndarray) -> Contact | None:
+        """The contact in ``tactile`` (RGB uint8 (H, W, 3) or grey (H, W)), or None if there is none.
+
+        Raises:
+            InputError: wrong type, dtype or shape, or a shape different from the reference frame.
+        """
+        mask, f = self.contact_mask(tactile)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return None
+        areas = [cv2.contourArea(c) + 0.5 * len(c) + 1.0 for c in contours]  # ~ pixel count (Pick's theorem)
+        best = int(np.argmax(areas))
+        area_w = areas[best]
+        h_img, w_img = tactile.shape[:2]
+        if area_w * f * f < self.config.min_area_fraction * h_img * w_img:
+            return None
+        contour = contours[best]
+        fit = self._fit(contour, mask.shape)
+        cu, cv_, angle, major, minor, method = fit
+        off = (f - 1) / 2.0
+        return Contact(u=f * cu + off, v=f * cv_ + off, angle_rad=_wrap_axis(angle),
+                       major_px=f * major, minor_px=f * minor, area_px=f * f * area_w, method=method)
+
+    def _fit(self, contour: np.ndarray, shape: tuple[int, int]) -> tuple[float, float, float, float, float, str]:
+        """Ellipse fit (preferred) or PCA of one contour, in working pixels."""
+        h, w = shape
+        pts = contour.reshape(-1, 2)
+        clipped = bool((pts[:, 0] <= 0).any() or (pts[:, 1] <= 0).any()
+                       or (pts[:, 0] >= w - 1).any() or (pts[:, 1] >= h - 1).any())
+        if not clipped and len(pts) >= self.config.min_ellipse_points:
+            (cu, cv_), (d1, d2), deg = cv2.fitEllipse(contour)
+            x0, y0 = pts.min(axis=0)
+            x1, y1 = pts.max(axis=0)
+            if (all(math.isfinite(x) for x in (cu, cv_, d1, d2, deg)) and min(d1, d2) > 0
+                    and x0 - 0.5 <= cu <= x1 + 0.5 and y0 - 0.5 <= cv_ <= y1 + 0.5
+                    and max(d1, d2) <= 2.0 * max(x1 - x0, y1 - y0) + 2.0):
+                angle = math.radians(deg) if d1 >= d2 else math.radians(deg) + math.pi / 2
+                # the contour runs through boundary-pixel centres: the region edge is 0.5 px further out
+                return cu, cv_, angle, max(d1, d2) + 1.0, min(d1, d2) + 1.0, "ellipse"
+        return self._pca(contour, pts)
+
+    @staticmethod
+    def _pca(contour: np.ndarray, pts: np.ndarray) -> tuple[float, float, float, float, float, str]:
+        """Centroid and principal axes of the contour's region (or of its points if it has no area)."""
+        m = cv2.moments(contour)
+        if m["m00"] > 1e-6:
+            cu, cv_ = m["m10"] / m["m00"], m["m01"] / m["m00"]
+            cxx, cyy, cxy = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
+        else:  # a line or a point: PCA of the boundary pixels themselves
+            p = pts.astype(np.float64)
+            cu, cv_ = p.mean(axis=0)
+            d = p - (cu, cv_)
+            cxx, cyy, cxy = float((d[:, 0] ** 2).mean()), float((d[:, 1] ** 2).mean()), float((d[:, 0] * d[:, 1]).mean())
+        angle = 0.5 * math.atan2(2 * cxy, cxx - cyy)
+        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+        disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
+        l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
+        # a uniform ellipse with full axes (A, B) has variances A^2 / 16 and B^2 / 16
+        return float(cu), float(cv_), angle, 4 * math.sqrt(l1) + 1.0, 4 * math.sqrt(l2) + 1.0, "pca"
+
+
+def centre_weight(contact_uv: np.ndarray, centre_uv: np.ndarray) -> np.ndarray:
+    """Centre weight ``w = exp(-||p - c|| / ||c||)`` of paper eq. 4.
+
+    The paper writes the denominator as ``c``; we read it as ``||c||`` (the distance from the
+    image corner to the sensing-region centre), so a contact at the centre weighs 1 and one
+    at the image corner ``exp(-1)``. A frame without contact (NaN row) gets the floor
+    ``exp(-1)``: no evidence of a centred grasp, no extra weight.
+
+    Args:
+        contact_uv: contact pixels ``(..., 2)`` [px], NaN where there is no contact.
+        centre_uv: sensing-region centre ``c = (u_c, v_c)`` [px], shape ``(2,)``.
+
+    Returns:
+        weights ``(...)`` in ``[exp(-1) or less, 1]`` (contacts beyond the corner distance
+        weigh less than ``exp(-1)``).
+
+    Raises:
+        InputError: shapes are not ``(..., 2)`` and ``(2,)``, or the centre is zero or not finite.
+    """
+    p = np.asarray(contact_uv, dtype=float)
+    c = np.asarray(centre_uv, dtype=float)
+    if p.ndim < 1 or p.shape[-1] != 2:
+        raise InputError("contact_uv", "(..., 2) contact pixels", describe_array(p))
+    if c.shape != (2,):
+        raise InputError("centre_uv", "(2,) sensing-region centre", describe_array(c))
+    norm_c = float(np.hypot(c[0], c[1]))
+    if not math.isfinite(norm_c) or norm_c <= 0:
+        raise InputError("centre_uv", "a finite, non-zero centre", repr(c.tolist()))
+    dist = np.hypot(p[..., 0] - c[0], p[..., 1] - c[1])
+    w = np.exp(-dist / norm_c)
+    return np.where(np.isnan(dist), math.exp(-1.0), w)
+
+
+def draw_contact(image: np.ndarray, contact: Contact | None, colour: tuple[int, int, int] = (255, 40, 40)) -> np.ndarray:
+    """A copy of ``image`` (RGB uint8) with the contact's ellipse, centre and axis drawn (for live views)."""
+    image = _check_image("image", image)
+    out = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
+    if contact is None:
+        return out
+    centre = (int(round(contact.u)), int(round(contact.v)))
+    axes = (max(1, int(round(contact.major_px / 2))), max(1, int(round(contact.minor_px / 2))))
+    thick = max(1, out.shape[1] // 240)
+    cv2.ellipse(out, centre, axes, math.degrees(contact.angle_rad), 0, 360, colour, thick, cv2.LINE_AA)
+    d = np.array([math.cos(contact.angle_rad), math.sin(contact.angle_rad)]) * contact.major_px / 2
+    p0 = tuple(int(round(x)) for x in (contact.u - d[0], contact.v - d[1]))
+    p1 = tuple(int(round(x)) for x in (contact.u + d[0], contact.v + d[1]))
+    cv2.line(out, p0, p1, colour, thick, cv2.LINE_AA)
+    cv2.circle(out, centre, 2 * thick + 1, colour, -1, cv2.LINE_AA)
+    return out

@@ -1,0 +1,241 @@
+"""One policy action to joint targets: speed clamp, quaternion fix, IK, limits, residual, feed-forward.
+
+Per policy step (30 Hz, DESIGN.md "Runtime loop"; paper section V-A, "the output EE poses
+are converted to joint angles before being executed"):
+
+1. refuse non-finite actions (a fault, never a guess);
+2. ``cartesian`` space: renormalise both quaternions onto ``qw >= 0``, clamp each arm's
+   step from its previous command so the TCP moves at most ``max_tcp_speed`` (0.4 m/s) and
+   turns at most ``max_tcp_angular_speed``; optionally hold the holding arm still; check
+   the workspace box; solve IK warm-started from the previous joint target (one step away
+   from the current state), joint limits respected, and check the residual;
+   ``joint`` space: clip into the joint limits and scale the joint step so the TCP speed
+   limit holds;
+3. velocity feed-forward from the chunk: the (clamped) step to the *next* action as a
+   Cartesian twist ``[v; w]`` mapped through the damped pseudo-inverse of the arm Jacobian,
+   ``dq = J^T (J J^T + mu^2 I)^-1 [v; w]``, so Ruckig passes through the waypoint at speed.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from vitac.runtime.control.config import ControllerConfig
+from vitac.runtime.control.speed_clamp import clamp_pose_step
+from vitac.runtime.control.states import ControllerFault, Fault, FaultKind
+from vitac.runtime.errors import InputError
+from vitac.runtime.spaces import ARMS
+from vitac.runtime.transforms import canonical_quaternion, pose_to_matrix, quaternion_to_matrix
+
+__all__ = ["JointTarget", "ActionToJoints", "rotation_vector_between"]
+
+
+@dataclasses.dataclass(frozen=True)
+class JointTarget:
+    """The joint command of one policy step.
+
+    Attributes:
+        q: (14,) joint target [rad].
+        velocity: (14,) feed-forward at the target [rad/s].
+        ee_pose: (14,) commanded TCP poses after clamping (spaces layout).
+        gripper: (2,) commanded openings [m].
+        tcp_speed: requested speed of the fastest moving TCP before clamping [m/s].
+        clamped: whether the speed clamp shortened the step.
+        ik_position_error: IK residual [m] (0 in joint space).
+        ik_rotation_error: IK residual [rad].
+    """
+
+    q: np.ndarray
+    velocity: np.ndarray
+    ee_pose: np.ndarray
+    gripper: np.ndarray
+    tcp_speed: float
+    clamped: bool
+    ik_position_error: float = 0.0
+    ik_rotation_error: float = 0.0
+
+
+def rotation_vector_between(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) [rad] in the world frame taking orientation ``q0`` to ``q1`` (``R1 R0^T``)."""
+    r = quaternion_to_matrix(q1) @ quaternion_to_matrix(q0).T
+    c = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(c))
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.zeros(3)
+    return axis / s * angle
+
+
+def _fault(kind: FaultKind, message: str, **data) -> ControllerFault:
+    return ControllerFault(Fault(kind, message, data=data))
+
+
+class ActionToJoints:
+    """Maps policy actions to joint targets for one run.
+
+    Args:
+        kinematics: a :class:`~vitac.runtime.kinematics.YumiKinematics`.
+        state_space: ``cartesian`` or ``joint``.
+        dt: policy period [s].
+        config: the controller settings (limits, tolerances, hold arm).
+    """
+
+    def __init__(self, kinematics, state_space: str, dt: float, config: ControllerConfig):
+        if state_space not in ("cartesian", "joint"):
+            raise InputError("state_space", "'cartesian' or 'joint'", repr(state_space))
+        self.kin, self.state_space, self.dt, self.config = kinematics, state_space, float(dt), config
+        margin = config.joint_limit_margin
+        self.lower = np.asarray(kinematics.lower, float) + margin
+        self.upper = np.asarray(kinematics.upper, float) - margin
+        self._prev_pose: np.ndarray | None = None
+        self._prev_q: np.ndarray | None = None
+        self._hold_q: np.ndarray | None = None
+        self._hold_pose: np.ndarray | None = None
+
+    def reset(self, q_measured: np.ndarray, gripper: np.ndarray) -> None:
+        """Start of a run: the previous command is the measured state (the holding arm holds it)."""
+        q = np.asarray(q_measured, dtype=float).copy()
+        self._prev_q, self._hold_q = q.copy(), q.copy()
+        self._prev_pose = self.kin.ee_pose(q)
+        self._hold_pose = self._prev_pose.copy()
+        self._gripper0 = np.asarray(gripper, dtype=float).copy()
+
+    @property
+    def previous_q(self) -> np.ndarray:
+        return self._prev_q.copy()
+
+    # ------------------------------------------------------------------ checks
+    def _check_action(self, action: np.ndarray, name: str) -> np.ndarray:
+        a = np.asarray(action, dtype=float)
+        if a.shape != (16,):
+            raise _fault(FaultKind.NON_FINITE_OUTPUT, f"{name} has shape {a.shape}, expected (16,)")
+        if not np.all(np.isfinite(a)):
+            bad = [int(i) for i in np.flatnonzero(~np.isfinite(a))]
+            raise _fault(FaultKind.NON_FINITE_OUTPUT, f"{name} has non-finite elements at {bad}", indices=bad)
+        if self.state_space == "cartesian":
+            for arm, off in (("left", 3), ("right", 10)):
+                if np.linalg.norm(a[off:off + 4]) < 1e-6:
+                    raise _fault(FaultKind.NON_FINITE_OUTPUT, f"{name}: {arm} quaternion has zero norm")
+        return a
+
+    def _check_workspace(self, ee_pose: np.ndarray) -> None:
+        lo, hi = np.array(self.config.workspace_min), np.array(self.config.workspace_max)
+        for i, arm in enumerate(ARMS):
+            p = ee_pose[7 * i:7 * i + 3]
+            if np.any(p < lo) or np.any(p > hi):
+                raise _fault(FaultKind.WORKSPACE_LIMIT,
+                             f"{arm} TCP target {np.round(p, 4).tolist()} m is outside the workspace box "
+                             f"{list(self.config.workspace_min)}..{list(self.config.workspace_max)} m",
+                             arm=arm, position=p.tolist())
+
+    # ------------------------------------------------------------------ mapping
+    def _clamped_poses(self, target: np.ndarray, previous: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        out = previous.copy()
+        speed, clamped = 0.0, False
+        for i, arm in enumerate(ARMS):
+            sl = slice(7 * i, 7 * i + 7)
+            if self.config.hold_arm == arm:
+                out[sl] = self._hold_pose[sl]
+                continue
+            r = clamp_pose_step(previous[sl], target[sl], self.dt, self.config.max_tcp_speed,
+                                self.config.max_tcp_angular_speed)
+            out[sl] = r.pose
+            speed, clamped = max(speed, r.speed), clamped or r.clamped
+        return out, speed, clamped
+
+    def _feed_forward(self, q: np.ndarray, pose: np.ndarray, next_pose: np.ndarray | None) -> np.ndarray:
+        dq = np.zeros(14)
+        if next_pose is None:
+            return dq
+        mu2 = 1e-4
+        for i, arm in enumerate(ARMS):
+            if self.config.hold_arm == arm:
+                continue
+            sl = slice(7 * i, 7 * i + 7)
+            v = (next_pose[sl][:3] - pose[sl][:3]) / self.dt
+            w = rotation_vector_between(pose[sl][3:], next_pose[sl][3:]) / self.dt
+            jac = self.kin.jacobian(q, arm)
+            twist = np.concatenate([v, w])
+            dq[self.kin.arm_slice(arm)] = jac.T @ np.linalg.solve(jac @ jac.T + mu2 * np.eye(6), twist)
+        return dq
+
+    def map(self, action: np.ndarray, next_action: np.ndarray | None = None) -> JointTarget:
+        """Joint target and feed-forward for ``action`` (16,) and the chunk's ``next_action``.
+
+        Raises:
+            ControllerFault: non-finite action (``non_finite_output``), TCP target outside the
+                workspace (``workspace_limit``), IK failed or residual too large (``ik_failure``).
+        """
+        a = self._check_action(action, "action")
+        nxt = None if next_action is None else np.asarray(next_action, dtype=float)
+        if nxt is not None and (nxt.shape != (16,) or not np.all(np.isfinite(nxt))):
+            nxt = None  # the next step is checked when it is executed; no feed-forward from it
+        grip = a[14:16].copy() if self.config.gripper_mode == "policy" else self._gripper0.copy()
+        if self.state_space == "joint":
+            return self._map_joint(a, nxt, grip)
+        target = a[:14].copy()
+        for off in (3, 10):
+            target[off:off + 4] = canonical_quaternion(target[off:off + 4])
+        pose, speed, clamped = self._clamped_poses(target, self._prev_pose)
+        self._check_workspace(pose)
+        targets = {arm: pose_to_matrix(pose[7 * i:7 * i + 7]) for i, arm in enumerate(ARMS)
+                   if self.config.hold_arm != arm}
+        q_init = self._prev_q.copy()
+        if self.config.hold_arm is not None:
+            sl = self.kin.arm_slice(self.config.hold_arm)
+            q_init[sl] = self._hold_q[sl]
+        ik = self.kin.solve_ik(targets, q_init)
+        tol_p, tol_r = self.config.ik_position_tolerance, self.config.ik_rotation_tolerance
+        if not ik.success and (ik.position_error_m > tol_p or ik.rotation_error_rad > tol_r):
+            raise _fault(FaultKind.IK_FAILURE,
+                         f"IK did not reach the target of the {', '.join(ik.failed_arms) or 'targeted'} arm: "
+                         f"residual {ik.position_error_m * 1e3:.1f} mm / {np.degrees(ik.rotation_error_rad):.2f} deg "
+                         f"(tolerance {tol_p * 1e3:.1f} mm / {np.degrees(tol_r):.2f} deg)",
+                         position_error_m=ik.position_error_m, rotation_error_rad=ik.rotation_error_rad,
+                         arms=list(ik.failed_arms))
+        q = np.clip(ik.q, self.lower, self.upper)
+        next_pose = None
+        if nxt is not None:
+            nt = nxt[:14].copy()
+            try:
+                for off in (3, 10):
+                    nt[off:off + 4] = canonical_quaternion(nt[off:off + 4])
+                next_pose, _, _ = self._clamped_poses(nt, pose)
+            except InputError:
+                next_pose = None
+        dq = self._feed_forward(q, pose, next_pose)
+        self._prev_pose, self._prev_q = pose, q
+        return JointTarget(q=q, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed=speed, clamped=clamped,
+                           ik_position_error=ik.position_error_m, ik_rotation_error=ik.rotation_error_rad)
+
+    def _map_joint(self, a: np.ndarray, nxt: np.ndarray | None, grip: np.ndarray) -> JointTarget:
+        q_t = np.clip(a[:14], self.lower, self.upper)
+        if self.config.hold_arm is not None:
+            sl = self.kin.arm_slice(self.config.hold_arm)
+            q_t[sl] = self._hold_q[sl]
+        prev_q, prev_pose = self._prev_q, self._prev_pose
+        pose = self.kin.ee_pose(q_t)
+        speed = max(float(np.linalg.norm(pose[7 * i:7 * i + 3] - prev_pose[7 * i:7 * i + 3])) / self.dt
+                    for i in range(2))
+        clamped = speed > self.config.max_tcp_speed
+        if clamped:  # joint steps are small: scaling the step scales the TCP displacement to first order
+            q_t = prev_q + (q_t - prev_q) * (self.config.max_tcp_speed / speed)
+            pose = self.kin.ee_pose(q_t)
+        self._check_workspace(pose)
+        dq = np.zeros(14)
+        if nxt is not None:
+            dq = np.clip(nxt[:14], self.lower, self.upper) - q_t
+            dq = dq / self.dt
+            v_next = max(float(np.linalg.norm(self.kin.ee_pose(q_t + dq * self.dt)[7 * i:7 * i + 3]
+                                              - pose[7 * i:7 * i + 3])) / self.dt for i in range(2))
+            if v_next > self.config.max_tcp_speed:
+                dq *= self.config.max_tcp_speed / v_next
+        self._prev_pose, self._prev_q = pose, q_t
+        return JointTarget(q=q_t, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed=speed, clamped=clamped)
+
+    def hold_current(self, q: np.ndarray) -> None:
+        """After a stall or a stop: the next step is clamped from ``q`` (14,) [rad] (the streamed state)."""
+        self._prev_q = np.asarray(q, dtype=float).copy()
+        self._prev_pose = self.kin.ee_pose(self._prev_q)

@@ -1,0 +1,181 @@
+"""Jerk-limited joint streaming with Ruckig at the servo rate (DESIGN.md "Runtime loop").
+
+At every policy step (30 Hz) the controller hands a joint target and a velocity
+feed-forward (from the next actions of the chunk) with the time until the next policy
+step; at every servo tick (250 Hz for ABB EGM) :meth:`JointStreamer.update` returns the next
+position/velocity on a time-synchronised, jerk-limited trajectory from the current
+state to that target. Because the target carries a velocity, the arm passes through the
+30 Hz waypoints instead of stopping at each.
+
+Two guards make the stream safe when the targets stop coming: once a target's arrival
+time has passed by more than ``hold_after_s`` the streamer decelerates to rest (Ruckig's
+velocity interface, target velocity 0) rather than extrapolating the feed-forward, and
+:meth:`stop` does the same on request (the controlled stop; the grasp is untouched).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import ruckig
+
+from vitac.runtime.errors import ControllerError, InputError, describe_array
+
+__all__ = ["StreamSample", "JointStreamer"]
+
+
+@dataclasses.dataclass(frozen=True)
+class StreamSample:
+    """One servo tick of the stream.
+
+    Attributes:
+        position: (n,) [rad].
+        velocity: (n,) [rad/s].
+        acceleration: (n,) [rad/s^2].
+        moving: False once the stream is at rest on its target (or stopped).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    moving: bool
+
+
+class JointStreamer:
+    """Ruckig online trajectory generation toward the latest joint target.
+
+    Args:
+        period: servo period in [s].
+        max_velocity: (n,) joint speed limits in [rad/s].
+        max_acceleration: (n,) in [rad/s^2].
+        max_jerk: (n,) in [rad/s^3].
+        lower: (n,) joint lower limits in [rad]; targets are clipped inside.
+        upper: (n,) joint upper limits in [rad].
+        hold_after_s: time past a target's arrival after which the stream decelerates to
+            rest instead of extrapolating its feed-forward velocity [s].
+    """
+
+    def __init__(self, period: float, max_velocity: np.ndarray, max_acceleration: np.ndarray,
+                 max_jerk: np.ndarray, lower: np.ndarray, upper: np.ndarray, hold_after_s: float = 0.02):
+        vmax = np.asarray(max_velocity, dtype=float)
+        self.n = int(vmax.size)
+        arrays = {"max_velocity": vmax, "max_acceleration": np.broadcast_to(max_acceleration, (self.n,)),
+                  "max_jerk": np.broadcast_to(max_jerk, (self.n,)), "lower": np.broadcast_to(lower, (self.n,)),
+                  "upper": np.broadcast_to(upper, (self.n,))}
+        for name, a in arrays.items():
+            if not np.all(np.isfinite(a)):
+                raise InputError(name, f"finite ({self.n},)", describe_array(a))
+            if name.startswith("max") and np.any(a <= 0):
+                raise InputError(name, "positive limits", str(a))
+        if not period > 0:
+            raise InputError("period", "a positive servo period [s]", repr(period))
+        self.period = float(period)
+        self.max_velocity = vmax.copy()
+        self.lower, self.upper = np.array(arrays["lower"], float), np.array(arrays["upper"], float)
+        self.hold_after_s = float(hold_after_s)
+        self._otg = ruckig.Ruckig(self.n, self.period)
+        self._inp = ruckig.InputParameter(self.n)
+        self._out = ruckig.OutputParameter(self.n)
+        self._inp.max_velocity = list(vmax)
+        self._inp.max_acceleration = list(arrays["max_acceleration"])
+        self._inp.max_jerk = list(arrays["max_jerk"])
+        self._time_to_target = 0.0
+        self._stopping = True
+        self.reset(np.clip(np.zeros(self.n), self.lower, self.upper))
+
+    def reset(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Start from ``position`` (n,) [rad] (the measured state), at rest unless ``velocity``."""
+        p = self._vector("position", position)
+        v = np.zeros(self.n) if velocity is None else self._vector("velocity", velocity)
+        self._inp.current_position, self._inp.current_velocity = list(p), list(v)
+        self._inp.current_acceleration = [0.0] * self.n
+        self._inp.control_interface = ruckig.ControlInterface.Velocity
+        self._inp.target_velocity = [0.0] * self.n
+        self._inp.target_acceleration = [0.0] * self.n
+        self._inp.target_position = list(p)
+        self._position, self._velocity, self._acceleration = p.copy(), v.copy(), np.zeros(self.n)
+        self._stopping = True
+        self._time_to_target = 0.0
+        self._otg.reset()
+
+    def _vector(self, name: str, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n,) or not np.all(np.isfinite(x)):
+            raise InputError(name, f"finite ({self.n},)", describe_array(x))
+        return x
+
+    @property
+    def position(self) -> np.ndarray:
+        """The last streamed position (n,) [rad]."""
+        return self._position.copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The last streamed velocity (n,) [rad/s]."""
+        return self._velocity.copy()
+
+    @property
+    def stopping(self) -> bool:
+        """True while decelerating to rest (after :meth:`stop` or a missed target)."""
+        return self._stopping
+
+    def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None,
+                   arrival_s: float = 0.0) -> np.ndarray:
+        """Stream toward ``position`` (n,) [rad], passing it with ``velocity`` [rad/s].
+
+        Args:
+            position: joint target; clipped inside ``[lower, upper]``.
+            velocity: feed-forward velocity at the target; clipped to 95 % of the limits.
+            arrival_s: earliest arrival time from now [s] (Ruckig's minimum duration), normally
+                the time until the next policy step.
+
+        Returns:
+            The target actually used (after clipping).
+        """
+        p = np.clip(self._vector("position", position), self.lower, self.upper)
+        v = np.zeros(self.n) if velocity is None else self._vector("velocity", velocity)
+        v = np.clip(v, -0.95 * self.max_velocity, 0.95 * self.max_velocity)
+        v = np.where((p <= self.lower) | (p >= self.upper), 0.0, v)
+        self._inp.control_interface = ruckig.ControlInterface.Position
+        self._inp.target_position = list(p)
+        self._inp.target_velocity = list(v)
+        self._inp.target_acceleration = [0.0] * self.n
+        self._inp.minimum_duration = max(0.0, float(arrival_s))
+        self._time_to_target = max(0.0, float(arrival_s))
+        self._stopping = False
+        return p
+
+    def stop(self) -> None:
+        """Decelerate to rest, jerk-limited (the controlled stop); idempotent."""
+        if self._stopping:
+            return
+        self._inp.control_interface = ruckig.ControlInterface.Velocity
+        self._inp.target_velocity = [0.0] * self.n
+        self._inp.target_acceleration = [0.0] * self.n
+        self._inp.minimum_duration = None
+        self._stopping = True
+
+    def update(self) -> StreamSample:
+        """Advance one servo period and return the new command.
+
+        Raises:
+            ControllerError: Ruckig rejected the input (a bug or an impossible limit set).
+        """
+        if not self._stopping:
+            self._time_to_target -= self.period
+            if self._time_to_target < -self.hold_after_s and np.any(np.asarray(self._inp.target_velocity) != 0.0):
+                self.stop()  # the next target is late: do not extrapolate the feed-forward
+        result = self._otg.update(self._inp, self._out)
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            raise ControllerError(f"Ruckig failed with {result} (target {self._inp.target_position})")
+        self._out.pass_to_input(self._inp)
+        self._position = np.asarray(self._out.new_position, dtype=float)
+        self._velocity = np.asarray(self._out.new_velocity, dtype=float)
+        self._acceleration = np.asarray(self._out.new_acceleration, dtype=float)
+        moving = bool(np.any(np.abs(self._velocity) > 1e-6)) or result == ruckig.Result.Working
+        return StreamSample(self._position.copy(), self._velocity.copy(), self._acceleration.copy(), moving)
+
+    @property
+    def at_rest(self) -> bool:
+        """True when the streamed velocity and acceleration are (numerically) zero."""
+        return bool(np.all(np.abs(self._velocity) < 1e-6) and np.all(np.abs(self._acceleration) < 1e-4))

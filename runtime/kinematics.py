@@ -1,0 +1,514 @@
+"""YuMi kinematics with Pinocchio: TCP forward kinematics, damped least-squares IK, manipulability.
+
+The model is the project's own kinematics-only YuMi description
+(``runtime/assets/yumi.urdf``, see the comment at its top) or any URDF named in
+:class:`KinematicsConfig`. The robot base frame ("world") is the URDF root link ``world``
+(table surface at z = 0). Joints are mapped into Pinocchio's ``q`` by NAME: our joint vector
+is always :data:`~vitac.runtime.spaces.ARM_JOINT_NAMES` (left 1, 2, 7, 3, 4, 5, 6, then
+right), whatever order the URDF lists them in. Joints of the URDF that are not arm joints
+(fingers, a torso) are held at Pinocchio's neutral value.
+
+TCP frames (bundled URDF): ``yumi_tcp_l`` / ``yumi_tcp_r``, 0.130 m along the gripper base z
+axis (between the finger pads), x along the closing direction, z pointing from the fingertips
+back towards the wrist. So a gripper pointing straight down, closing along world x, has TCP
+orientation identity (``qw = 1``): the tracing orientations stay far from the ``qw = 0`` seam
+where the ``qw >= 0`` convention of the policy's quaternions would flip sign (a "z out of the
+tool" TCP pointing down sits exactly on that seam).
+
+The two arms are kinematically decoupled, so each arm gets its own reduced 7-joint Pinocchio
+model (the other arm locked); IK for both arms is two independent 7-DoF solves.
+
+IK (:meth:`YumiKinematics.solve_ik`): Levenberg-Marquardt on the SE(3) error
+``e = log6(T_tcp^-1 T_target)`` (a twist in the TCP frame). Each iteration takes
+
+    dq = J_e^T (J_e J_e^T + lambda I)^-1 e,   J_e = Jlog6(T_target^-1 T_tcp) J_tcp^local,
+    lambda = damping + error_damping * ||e||^2                          (Sugihara 2011)
+
+adds, on the first iteration, ``(I - J_e^T (J_e J_e^T + lambda I)^-1 J_e) z`` with
+``z = clip(posture_gain (q_ready - q), +-posture_step_rad)`` (a pull towards the ready
+posture in the task's null space, so the redundant elbow DoF does not drift towards the
+limits over long warm-started motions), bounds ``|dq|`` by ``max_step_rad``, and honours
+joint limits by freezing the joints whose step would leave the limits (their Jacobian
+columns are removed and the step recomputed), then clamping. It stops when the position
+error is below ``position_tolerance_m`` and the rotation error below
+``rotation_tolerance_rad`` (success), after ``max_iterations``, or when the error stops
+decreasing (an unreachable target: success False, the best iterate and its
+residual are returned; never an exception). ``restarts`` (off by default) retries a failed
+arm from seeded random configurations: for one-off moves only, since a restart may land on
+another IK branch, a jump no streaming controller should follow.
+
+Reachable tracing corridor (bundled URDF, right TCP pointing down as at the ready posture,
+warm-started 5 mm steps from y = +0.05 m along -y; the farthest y [m] with every step
+converged, no joint step above 0.2 rad, and w >= 0.2 * 0.0492 (no manipulability alert)):
+
+    x [m] | z [m]   0.10    0.15    0.20    0.25    0.30
+    0.35            -0.55   -0.58   -0.60   -0.62   -0.63
+    0.40            -0.52   -0.55   -0.58   -0.60   -0.61
+    0.45            -0.49   -0.52   -0.55   -0.57   -0.58
+    0.50            -0.44   -0.48   -0.51   -0.53   -0.54
+
+so a 0.45 m trace from y = +0.05 to -0.40 fits everywhere in x 0.35-0.50, z 0.10-0.30
+(the tests sweep it).
+
+Threads: every public method takes the instance's lock (Pinocchio ``Data`` is reused
+between calls), so one instance may be shared by the control loop and a status reader.
+"""
+from __future__ import annotations
+
+import dataclasses
+import threading
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+try:  # Eigen's Cholesky through eigenpy (a dependency of Pinocchio's bindings): ~3x faster than numpy at 6x6
+    from eigenpy import LLT as _LLT
+
+    def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _LLT(a).solve(b)
+except ImportError:  # pragma: no cover
+    _solve_spd = np.linalg.solve
+from pydantic import Field, field_validator, model_validator
+
+from vitac.runtime.assets import ASSETS_DIR
+from vitac.runtime.config import ConfigModel
+from vitac.runtime.errors import InputError, KinematicsError, describe_array
+from vitac.runtime.manipulability import (
+    ManipulabilityConfig,
+    ManipulabilityMonitor,
+    ManipulabilityReading,
+    yoshikawa_manipulability,
+)
+from vitac.runtime.spaces import ARM_JOINT_NAMES, ARMS
+from vitac.runtime.transforms import matrix_to_pose, pose_to_matrix
+
+__all__ = [
+    "BUNDLED_URDF", "READY_POSTURE", "DEFAULT_TRANSFORM_PAD_TO_TCP", "KinematicsConfig", "IKResult",
+    "YumiKinematics", "ManipulabilityConfig", "ManipulabilityMonitor", "ManipulabilityReading",
+]
+
+#: The bundled kinematics-only YuMi description.
+BUNDLED_URDF: Path = ASSETS_DIR / "yumi.urdf"
+
+#: Default pad frame in the TCP frame, pose ``(x, y, z, qw, qx, qy, qz)``, origin at the TCP.
+#: In gripper words: image ``u`` (pad x) along the gripper's y axis (the object's direction
+#: through the fingers), image ``v`` (pad y) along the gripper's z axis towards the finger
+#: opening, pad normal (pad z) along the closing direction. The bundled TCP frame has its z
+#: pointing back into the gripper (see the URDF), so in TCP axes: pad x = -y_tcp,
+#: pad y = -z_tcp, pad z = +x_tcp, i.e. rotation ``[[0, 0, 1], [-1, 0, 0], [0, -1, 0]]``.
+#: At the ready posture (TCP = identity) that is u -> -y world, v -> down, normal -> +x world.
+#: Used by the completion labels (paper eq. 7, ``p_t = T_gripper^world p_t^gripper``).
+DEFAULT_TRANSFORM_PAD_TO_TCP: tuple[float, ...] = (0.0, 0.0, 0.0, 0.5, -0.5, 0.5, -0.5)
+
+#: Ready posture (14,) [rad] in ARM_JOINT_NAMES order, for the bundled URDF: both grippers
+#: point straight down with the closing direction along world x, TCP orientation = identity;
+#: left TCP at (0.42, 0.10, 0.20) m, right TCP at (0.42, -0.05, 0.20) m (within 0.1 mm, 1e-4
+#: rad), 0.20 m above the table. Manipulability there is about 0.69 (left) and 0.70 (right) of
+#: the sampled maximum; every joint is at least 0.62 rad from its limits; the right arm
+#: reaches the whole tracing corridor along -y from here by warm-started IK (tests).
+READY_POSTURE: tuple[float, ...] = (
+    -1.5175, -1.6401, 1.1110, 0.7255, 2.4337, 1.7893, 2.2938,     # left  1, 2, 7, 3, 4, 5, 6
+    1.5961, -1.4515, -1.2489, 0.6736, -2.3713, 1.7289, -2.0806,   # right 1, 2, 7, 3, 4, 5, 6
+)
+
+
+def _arm_suffix(arm: str) -> str:
+    return {"left": "_l", "right": "_r"}[arm]
+
+
+class KinematicsConfig(ConfigModel):
+    """Which robot description, frames and IK settings (validated at construction).
+
+    Attributes:
+        urdf: URDF file; None = the bundled YuMi (:data:`BUNDLED_URDF`).
+        tcp_frames: arm -> name of the TCP frame in the URDF.
+        transform_pad_to_tcp: arm -> pose 7-vector ``x y z qw qx qy qz`` of the tactile pad frame
+            in the TCP frame ([m]); default :data:`DEFAULT_TRANSFORM_PAD_TO_TCP`.
+        urdf_joint_names: our joint name -> the URDF's joint name, for descriptions that name
+            the arm joints differently (unlisted joints keep our names).
+        ready_posture: (14,) [rad] in ARM_JOINT_NAMES order; None = :data:`READY_POSTURE`.
+        damping: constant LM damping ``lambda_bar`` (keeps singular steps bounded).
+        error_damping: weight of ``||e||^2`` in the LM damping (Sugihara 2011).
+        max_iterations: IK iterations per arm.
+        position_tolerance_m: success when the TCP position error is below this [m].
+        rotation_tolerance_rad: ... and the TCP rotation error below this [rad].
+        max_step_rad: largest joint change of one IK iteration [rad].
+        posture_gain: fraction of the way back to the ready posture requested per iteration in
+            the null space of the TCP task (0 = off). Keeps the redundant (elbow) DoF from
+            drifting towards the limits over long warm-started motions. Applied on the first
+            iteration of each solve only (later iterations remove the small task error its
+            curvature causes), each joint's pull bounded by ``posture_step_rad`` [rad].
+        posture_step_rad: largest null-space posture pull per solve and joint [rad].
+        restarts: retries of a failed arm from uniform random configurations (0 = off; see
+            the module docstring before turning it on).
+        restart_seed: seed of the restart configurations (each call starts from it afresh).
+        stall_iterations: stop after this many consecutive iterations whose error decrease is
+            below ``stall_ratio`` of the error (an unreachable target).
+        stall_ratio: relative decrease of ``||e||^2`` counted as no progress.
+        manipulability: the alert settings (:class:`ManipulabilityConfig`).
+    """
+
+    urdf: Path | None = None
+    tcp_frames: dict[str, str] = Field(default_factory=lambda: {"left": "yumi_tcp_l", "right": "yumi_tcp_r"})
+    transform_pad_to_tcp: dict[str, list[float]] = Field(
+        default_factory=lambda: {arm: list(DEFAULT_TRANSFORM_PAD_TO_TCP) for arm in ARMS})
+    urdf_joint_names: dict[str, str] = Field(default_factory=dict)
+    ready_posture: list[float] | None = None
+    damping: float = Field(1e-6, gt=0.0)
+    error_damping: float = Field(1.0, ge=0.0)
+    max_iterations: int = Field(200, ge=1)
+    position_tolerance_m: float = Field(1e-5, gt=0.0)
+    rotation_tolerance_rad: float = Field(1e-4, gt=0.0)
+    max_step_rad: float = Field(0.5, gt=0.0)
+    posture_gain: float = Field(0.05, ge=0.0, le=1.0)
+    posture_step_rad: float = Field(0.01, gt=0.0)
+    restarts: int = Field(0, ge=0)
+    restart_seed: int = 0
+    stall_iterations: int = Field(10, ge=1)
+    stall_ratio: float = Field(1e-4, ge=0.0, lt=1.0)
+    manipulability: ManipulabilityConfig = Field(default_factory=ManipulabilityConfig)
+
+    @field_validator("tcp_frames", "transform_pad_to_tcp")
+    @classmethod
+    def _both_arms(cls, v: dict) -> dict:
+        if set(v) != set(ARMS):
+            raise ValueError(f"must name exactly the arms {ARMS}, got {sorted(v)}")
+        return v
+
+    @field_validator("transform_pad_to_tcp")
+    @classmethod
+    def _poses(cls, v: dict[str, list[float]]) -> dict[str, list[float]]:
+        for arm, pose in v.items():
+            p = np.asarray(pose, dtype=float)
+            if p.shape != (7,) or not np.all(np.isfinite(p)) or abs(np.linalg.norm(p[3:]) - 1.0) > 1e-6:
+                raise ValueError(f"{arm}: expected a pose 7-vector x y z qw qx qy qz, unit quaternion, got {pose}")
+        return v
+
+    @field_validator("urdf_joint_names")
+    @classmethod
+    def _known_joints(cls, v: dict[str, str]) -> dict[str, str]:
+        unknown = sorted(set(v) - set(ARM_JOINT_NAMES))
+        if unknown:
+            raise ValueError(f"keys must be arm joint names {ARM_JOINT_NAMES}, unknown: {unknown}")
+        return v
+
+    @field_validator("ready_posture")
+    @classmethod
+    def _ready(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (len(v) != 14 or not np.all(np.isfinite(v))):
+            raise ValueError(f"expected 14 finite joint positions [rad] in ARM_JOINT_NAMES order, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _urdf_exists(self) -> "KinematicsConfig":
+        if self.urdf is not None and not Path(self.urdf).is_file():
+            raise ValueError(f"URDF file does not exist: {self.urdf}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class IKResult:
+    """The outcome of :meth:`YumiKinematics.solve_ik`.
+
+    Attributes:
+        q: (14,) joint positions [rad] in ARM_JOINT_NAMES order (within limits); arms without
+            a target keep ``q_init``. On failure: the best iterate found.
+        success: every targeted arm reached both tolerances.
+        position_error_m: largest TCP position error over the targeted arms [m].
+        rotation_error_rad: largest TCP rotation error over the targeted arms [rad].
+        iterations: largest iteration count over the targeted arms (restarts included).
+        failed_arms: the targeted arms that did not converge.
+    """
+
+    q: np.ndarray
+    success: bool
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    failed_arms: tuple[str, ...] = ()
+
+
+class _ArmModel:
+    """One arm's reduced 7-joint Pinocchio model, its data and TCP frame (reused every call)."""
+
+    def __init__(self, model: pin.Model, frame_id: int, index: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        self.model, self.data, self.frame_id = model, model.createData(), frame_id
+        self.index = index                  # positions in the 14-vector of the reduced q entries
+        self.lower, self.upper = lower, upper
+        self.rest = np.zeros(7)             # null-space posture target (the ready posture)
+
+
+class YumiKinematics:
+    """Forward/inverse kinematics and manipulability of both YuMi arms (Pinocchio).
+
+    Attributes:
+        config: the :class:`KinematicsConfig` in force.
+        urdf: the URDF file loaded.
+        joint_names: == ARM_JOINT_NAMES; the order of every (14,) joint vector.
+        lower, upper: (14,) joint limits [rad].
+        velocity_limit: (14,) joint speed limits [rad/s].
+
+    Raises:
+        KinematicsError: the URDF cannot be parsed, lacks an arm joint or a TCP frame, or an
+            arm joint is not a 1-DoF joint.
+    """
+
+    def __init__(self, config: KinematicsConfig | None = None):
+        self.config = config if config is not None else KinematicsConfig()
+        self.urdf = Path(self.config.urdf) if self.config.urdf is not None else BUNDLED_URDF
+        try:
+            full = pin.buildModelFromUrdf(str(self.urdf))
+        except Exception as exc:  # Pinocchio raises ValueError/RuntimeError with its own text
+            raise KinematicsError(f"cannot build a Pinocchio model from URDF {str(self.urdf)!r}: {exc}") from None
+        self.joint_names: tuple[str, ...] = ARM_JOINT_NAMES
+        urdf_names = [self.config.urdf_joint_names.get(n, n) for n in ARM_JOINT_NAMES]
+        joint_ids = []
+        for ours, theirs in zip(ARM_JOINT_NAMES, urdf_names):
+            if not full.existJointName(theirs):
+                raise KinematicsError(f"URDF {str(self.urdf)!r} has no joint {theirs!r} (arm joint {ours!r}); "
+                                      f"its joints: {[n for n in full.names if n != 'universe']}")
+            jid = full.getJointId(theirs)
+            if full.joints[jid].nq != 1 or full.joints[jid].nv != 1:
+                raise KinematicsError(f"arm joint {theirs!r} in {str(self.urdf)!r} must be a 1-DoF revolute or "
+                                      f"prismatic joint, it has nq={full.joints[jid].nq}")
+            joint_ids.append(jid)
+        iq = np.array([full.joints[j].idx_q for j in joint_ids])
+        self.lower = np.array(full.lowerPositionLimit[iq], dtype=float)
+        self.upper = np.array(full.upperPositionLimit[iq], dtype=float)
+        self.velocity_limit = np.array(full.velocityLimit[iq], dtype=float)
+        self._arms: dict[str, _ArmModel] = {}
+        q_neutral = pin.neutral(full)
+        for a, arm in enumerate(ARMS):
+            frame = self.config.tcp_frames[arm]
+            if not full.existFrame(frame):
+                raise KinematicsError(f"URDF {str(self.urdf)!r} has no TCP frame {frame!r} for the {arm} arm")
+            mine = set(joint_ids[7 * a:7 * a + 7])
+            lock = [j for j in range(1, full.njoints) if j not in mine]
+            reduced = pin.buildReducedModel(full, lock, q_neutral) if lock else full
+            index = np.empty(7, dtype=int)
+            for k, name in enumerate(urdf_names[7 * a:7 * a + 7]):
+                index[reduced.joints[reduced.getJointId(name)].idx_q] = 7 * a + k
+            fid = reduced.getFrameId(frame)
+            if len(reduced.supports[reduced.frames[fid].parentJoint]) != 8:   # universe + the 7 arm joints
+                raise KinematicsError(f"TCP frame {frame!r} of the {arm} arm in {str(self.urdf)!r} is not moved by "
+                                      f"all of that arm's joints {ARM_JOINT_NAMES[7 * a:7 * a + 7]}")
+            self._arms[arm] = _ArmModel(reduced, fid, index, self.lower[index].copy(), self.upper[index].copy())
+        ready = self.config.ready_posture if self.config.ready_posture is not None else READY_POSTURE
+        self._ready = np.array(ready, dtype=float)
+        for m in self._arms.values():
+            m.rest = np.minimum(np.maximum(self._ready[m.index], m.lower), m.upper)
+        self._pad = {arm: pose_to_matrix(np.array(self.config.transform_pad_to_tcp[arm])) for arm in ARMS}
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ helpers
+    def arm_slice(self, arm: str) -> slice:
+        """The slice of ``arm``'s 7 joints in a (14,) joint vector."""
+        return slice(0, 7) if self._check_arm(arm) == "left" else slice(7, 14)
+
+    @staticmethod
+    def _check_arm(arm: str) -> str:
+        if arm not in ARMS:
+            raise InputError("arm", f"one of {ARMS}", repr(arm))
+        return arm
+
+    @staticmethod
+    def _check_q(q: np.ndarray, name: str = "q") -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (14,) or not np.all(np.isfinite(q)):
+            raise InputError(name, "finite (14,) joint positions [rad] in ARM_JOINT_NAMES order", describe_array(q)
+                             if q.shape != (14,) else f"non-finite values {q.tolist()}")
+        return q
+
+    def ready_posture(self) -> np.ndarray:
+        """The (14,) ready posture [rad] (a fresh copy).
+
+        Bundled default (:data:`READY_POSTURE`): both grippers point straight down (-z world)
+        0.20 m above the table in front of the robot, TCP orientation identity, far from
+        singularities and joint limits; ``config.ready_posture`` overrides it (do so for a
+        custom URDF, for which the bundled values mean nothing).
+        """
+        return self._ready.copy()
+
+    def within_limits(self, q: np.ndarray, tolerance: float = 1e-9) -> bool:
+        """True when every joint of ``q`` (14,) is within ``[lower - tol, upper + tol]`` [rad]."""
+        q = self._check_q(q)
+        return bool(np.all(q >= self.lower - tolerance) and np.all(q <= self.upper + tolerance))
+
+    # ------------------------------------------------------------------ forward
+    def _tcp(self, arm: str, q: np.ndarray) -> pin.SE3:
+        m = self._arms[arm]
+        with self._lock:
+            pin.forwardKinematics(m.model, m.data, q[m.index])
+            return pin.updateFramePlacement(m.model, m.data, m.frame_id).copy()
+
+    def forward(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """arm -> ``transform_tcp_to_world`` (4, 4) at joint positions ``q`` (14,) [rad].
+
+        Raises:
+            InputError: ``q`` is not a finite (14,) vector.
+        """
+        q = self._check_q(q)
+        return {arm: self._tcp(arm, q).homogeneous.copy() for arm in ARMS}
+
+    def ee_pose(self, q: np.ndarray) -> np.ndarray:
+        """(14,) both TCP poses ``x y z qw qx qy qz`` (left then right) in the world frame (spaces layout)."""
+        t = self.forward(q)
+        return np.concatenate([matrix_to_pose(t[arm]) for arm in ARMS])
+
+    def transform_pad_to_world(self, q: np.ndarray, arm: str) -> np.ndarray:
+        """(4, 4) pose of ``arm``'s tactile pad frame in the world frame (paper eq. 7, ``p_t = T p_t^gripper``)."""
+        self._check_arm(arm)
+        q = self._check_q(q)
+        return self._tcp(arm, q).homogeneous @ self._pad[arm]
+
+    def transform_pad_to_tcp(self, arm: str) -> np.ndarray:
+        """(4, 4) pose of ``arm``'s tactile pad frame in its TCP frame (from the config)."""
+        return self._pad[self._check_arm(arm)].copy()
+
+    # ------------------------------------------------------------------ Jacobian, manipulability
+    def jacobian(self, q: np.ndarray, arm: str) -> np.ndarray:
+        """(6, 7) TCP Jacobian of ``arm``, world-aligned (LOCAL_WORLD_ALIGNED), columns in joint order.
+
+        Rows: linear velocity of the TCP origin [m/s per rad/s], then angular velocity [rad/s
+        per rad/s], both in world axes.
+        """
+        self._check_arm(arm)
+        q = self._check_q(q)
+        m = self._arms[arm]
+        with self._lock:
+            j = pin.computeFrameJacobian(m.model, m.data, q[m.index], m.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        out = np.empty((6, 7))
+        out[:, m.index - self.arm_slice(arm).start] = j
+        return out
+
+    def manipulability(self, q: np.ndarray, arm: str) -> float:
+        """Yoshikawa index ``w = sqrt(det(J J^T))`` of ``arm`` at ``q`` (paper eq. 1); 0 when singular."""
+        return yoshikawa_manipulability(self.jacobian(q, arm))
+
+    def manipulability_monitor(self, config: ManipulabilityConfig | None = None) -> ManipulabilityMonitor:
+        """A :class:`ManipulabilityMonitor` for this model (``config`` default: ``self.config.manipulability``)."""
+        return ManipulabilityMonitor(self, config)
+
+    # ------------------------------------------------------------------ inverse
+    @staticmethod
+    def _check_target(arm: str, t: np.ndarray) -> pin.SE3:
+        t = np.asarray(t, dtype=float)
+        name = f"targets[{arm!r}]"
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise InputError(name, "finite (4, 4) transform_tcp_to_world", describe_array(t) if t.shape != (4, 4)
+                             else "non-finite values")
+        r = t[:3, :3]
+        if (np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0.0
+                or np.abs(t[3] - (0, 0, 0, 1)).max() > 1e-12):
+            raise InputError(name, "a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)",
+                             repr(t.tolist()))
+        return pin.SE3(r.copy(), t[:3, 3].copy())
+
+    def _solve_arm(self, m: _ArmModel, target: pin.SE3,
+                   q0: np.ndarray) -> tuple[np.ndarray, bool, float, float, int]:
+        """LM iterations for one arm (module docstring); returns (q, success, pos_err, rot_err, iterations)."""
+        c = self.config
+        model, data, fid, lo, up = m.model, m.data, m.frame_id, m.lower, m.upper
+        tol_p2, tol_r2 = c.position_tolerance_m ** 2, c.rotation_tolerance_rad ** 2
+        gain, rest = c.posture_gain, m.rest
+        q = np.minimum(np.maximum(q0, lo), up)
+        best_q, best_e2, best_p2, best_r2 = q, np.inf, np.inf, np.inf
+        stalled, it = 0, 0
+        while True:
+            pin.computeJointJacobians(model, data, q)
+            t_tcp = pin.updateFramePlacement(model, data, fid)
+            t_err = t_tcp.actInv(target)                      # T_tcp^-1 T_target
+            e = pin.log6(t_err).vector
+            p = t_err.translation
+            p2, r2 = float(p @ p), float(e[3:] @ e[3:])
+            e2 = float(e @ e)
+            if e2 < best_e2 * (1.0 - c.stall_ratio):
+                stalled = 0
+            else:
+                stalled += 1
+            if e2 < best_e2:
+                best_q, best_e2, best_p2, best_r2 = q, e2, p2, r2
+            if p2 <= tol_p2 and r2 <= tol_r2:
+                return q, True, float(np.sqrt(p2)), float(np.sqrt(r2)), it
+            if it >= c.max_iterations or stalled >= c.stall_iterations:
+                return best_q, False, float(np.sqrt(best_p2)), float(np.sqrt(best_r2)), it
+            it += 1
+            jac = pin.Jlog6(t_err.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
+            z = None
+            if it == 1 and gain > 0.0:                        # posture pull on the first iteration only
+                z = np.clip(gain * (rest - q), -c.posture_step_rad, c.posture_step_rad)
+            dq = self._lm_step(jac, e, e2, z)
+            q_new = q + dq
+            out = (q_new < lo) | (q_new > up)
+            if out.any():                                     # freeze joints pushed past a limit, re-solve
+                jac[:, out] = 0.0
+                if z is not None:
+                    z[out] = 0.0
+                dq = self._lm_step(jac, e, e2, z)
+                dq[out] = 0.0
+            peak = np.abs(dq).max()
+            if peak > c.max_step_rad:
+                dq *= c.max_step_rad / peak
+            q = np.minimum(np.maximum(q + dq, lo), up)
+
+    def _lm_step(self, jac: np.ndarray, e: np.ndarray, e2: float, z: np.ndarray | None) -> np.ndarray:
+        """``J^T (J J^T + lambda I)^-1 e`` plus the null-space projection ``(I - J^T (J J^T + lambda I)^-1 J) z``."""
+        c = self.config
+        a = jac @ jac.T
+        a.flat[::7] += c.damping + c.error_damping * e2
+        if z is None:
+            return jac.T @ _solve_spd(a, e)
+        return z + jac.T @ _solve_spd(a, e - jac @ z)     # = J^T A^-1 e + (I - J^T A^-1 J) z
+
+    def solve_ik(self, targets: dict[str, np.ndarray], q_init: np.ndarray) -> IKResult:
+        """Joint positions putting each named arm's TCP at its target, warm-started from ``q_init``.
+
+        Args:
+            targets: arm -> ``transform_tcp_to_world`` (4, 4) target; arms not named keep ``q_init``.
+            q_init: (14,) start [rad] (the current or last commanded joints); clamped into the
+                limits before iterating.
+
+        Returns:
+            :class:`IKResult`; ``success`` False (not an exception) for an unreachable target.
+
+        Raises:
+            InputError: an unknown arm, a non-finite or non-rigid target, or a bad ``q_init``.
+        """
+        q_init = self._check_q(q_init, "q_init")
+        if not isinstance(targets, dict):
+            raise InputError("targets", "dict arm -> (4, 4) transform_tcp_to_world", type(targets).__name__)
+        for arm in targets:
+            if arm not in ARMS:
+                raise InputError("targets", f"keys among {ARMS}", repr(arm))
+        checked = {arm: self._check_target(arm, t) for arm, t in targets.items()}
+        q = q_init.copy()
+        success, p_max, r_max, it_max, failed = True, 0.0, 0.0, 0, []
+        for arm, target in checked.items():
+            m = self._arms[arm]
+            with self._lock:
+                q_arm, ok, p_err, r_err, its = self._solve_arm(m, target, q_init[m.index])
+                if not ok and self.config.restarts:
+                    rng = np.random.default_rng(self.config.restart_seed)
+                    for _ in range(self.config.restarts):
+                        cand = self._solve_arm(m, target, rng.uniform(m.lower, m.upper))
+                        its += cand[4]
+                        if cand[1] or cand[2] < p_err:
+                            q_arm, ok, p_err, r_err = cand[:4]
+                        if ok:
+                            break
+            q[m.index] = q_arm
+            success &= ok
+            p_max, r_max, it_max = max(p_max, p_err), max(r_max, r_err), max(it_max, its)
+            if not ok:
+                failed.append(arm)
+        return IKResult(q=q, success=success, position_error_m=p_max, rotation_error_rad=r_max,
+                        iterations=it_max, failed_arms=tuple(failed))
+
+    def solve_ik_ee_pose(self, ee_pose: np.ndarray, q_init: np.ndarray, arms: tuple[str, ...] = ARMS) -> IKResult:
+        """:meth:`solve_ik` for TCP poses given as an (14,) ``ee_pose`` (spaces layout) for ``arms``."""
+        ee = np.asarray(ee_pose, dtype=float)
+        if ee.shape != (14,) or not np.all(np.isfinite(ee)):
+            raise InputError("ee_pose", "finite (14,) left pose then right pose, x y z qw qx qy qz", describe_array(ee))
+        return self.solve_ik({arm: pose_to_matrix(ee[7 * ARMS.index(arm):7 * ARMS.index(arm) + 7]) for arm in arms},
+                             q_init)

@@ -1,0 +1,361 @@
+"""The scripted tactile-servo expert: a simulated teleoperator that traces with imperfection.
+
+In the spirit of She et al.'s cable-following controller (IJRR 2021) and of the paper's
+teleoperation (section IV-A), at the policy rate (30 Hz) the expert:
+
+1. extracts the contact from the *rendered* tactile image with the project's
+   :class:`~vitac.runtime.contact.ContactExtractor` (pixels only, never the simulator's
+   offset) and converts it to the pad frame with the paper's eq. 7;
+2. uses the contact seen ``reaction_delay`` frames ago (a human's reaction time);
+3. moves the right TCP away from the fixed point ``p_0`` along the object's direction as
+   the tactile ellipse shows it (major axis, paper section IV-C), at a speed with slow random
+   modulation between ``speed_min_mps`` and ``speed_max_mps`` (never above
+   :data:`MAX_TCP_SPEED_MPS` = 0.4 m/s, the paper's limit);
+4. corrects the contact offset across the object (pad ``v`` = the TCP's z axis, towards the
+   finger opening) with a PD law, ``v_lat = k_p e_v + k_d de_v/dt``, and the object's tilt in
+   the pad with a yaw rate about the pad normal, ``omega = k_yaw theta``; both saturated;
+5. adds human-like lateral noise (an Ornstein-Uhlenbeck velocity across the object, and a
+   small yaw jitter), so demonstrations are good but not ideal: the situation the paper's
+   centre loss (eq. 4-5) is meant for;
+6. stops at the end like a teleoperator who watches the top view: it reads the simulator's
+   ground truth of the remaining length (the "human's eyes"), delayed by ``stop_delay``
+   frames and anticipating its own delay, and stops at a randomised margin inside the final
+   5 % of the length. Only this stopping decision uses ground truth; centring and the tracing
+   direction use only the rendered tactile image.
+
+The left arm (holding ``p_0``) is held still and the grippers keep their openings.
+
+:class:`TactileServoExpert` is the controller; :class:`ExpertPolicy` puts it behind the
+:class:`~vitac.runtime.policy_base.Policy` interface (a chunk extrapolated from the current
+command) so the tracing controller can run it closed-loop like a learned model.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from vitac.runtime.config import ConfigModel
+from vitac.runtime.contact import Contact, ContactExtractor
+from vitac.runtime.errors import InputError, describe_array
+from vitac.runtime.policy_base import Policy, PolicyOutput
+from vitac.runtime.spaces import cartesian_vector, split_cartesian
+from vitac.runtime.tactile import TactilePad
+from vitac.runtime.transforms import matrix_to_pose
+
+__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ExpertCommand", "TactileServoExpert", "ExpertPolicy",
+           "rotation_about_axis"]
+
+#: The paper's end-effector speed limit [m/s] (section IV-A: 400 mm/s).
+MAX_TCP_SPEED_MPS = 0.4
+
+
+def rotation_about_axis(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix (3, 3) of ``angle`` [rad] about unit ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+class ExpertConfig(ConfigModel):
+    """Parameters of the scripted expert (ranges are sampled once per episode from its seed).
+
+    Attributes:
+        fps: control rate [Hz] (the episode rate, 30).
+        speed_min_mps, speed_max_mps: range of the tracing speed [m/s] (human: 40-90 mm/s).
+        speed_period_s: time scale of the slow random speed modulation [s].
+        ramp_s: time to accelerate from rest at the start [s].
+        centre_gain_per_s: ``k_p`` of the offset correction [1/s].
+        centre_damping_s: ``k_d`` of the offset correction [s].
+        max_lateral_speed_mps: saturation of the correction speed [m/s].
+        yaw_gain_per_s: ``k_yaw`` of the tilt correction [1/s].
+        max_yaw_rate_rad_s: saturation of the yaw rate [rad/s].
+        lateral_noise_mps: stationary std of the OU lateral noise velocity [m/s].
+        lateral_noise_tau_s: correlation time of the lateral noise [s].
+        yaw_noise_rad_s: std of the yaw-rate jitter [rad/s].
+        reaction_delay_s: (min, max) reaction delay of the tactile servo [s].
+        stop_delay_s: (min, max) delay of the "eyes" that decide the stop [s].
+        stop_margin_fraction: (min, max) remaining length at the stop, as a fraction of the
+            object length; must lie inside ``final_fraction`` so a good stop is a success.
+        final_fraction: the terminal fraction of the length that counts as the end (0.05).
+        no_contact_speed_factor: speed multiplier while the tactile image shows no contact.
+        hold_s: time the expert keeps recording, stationary, after its stop [s].
+    """
+
+    fps: float = Field(30.0, gt=0)
+    speed_min_mps: float = Field(0.04, gt=0)
+    speed_max_mps: float = Field(0.09, gt=0)
+    speed_period_s: float = Field(2.5, gt=0)
+    ramp_s: float = Field(0.4, ge=0)
+    centre_gain_per_s: float = Field(4.0, ge=0)
+    centre_damping_s: float = Field(0.05, ge=0)
+    max_lateral_speed_mps: float = Field(0.03, gt=0)
+    yaw_gain_per_s: float = Field(2.0, ge=0)
+    max_yaw_rate_rad_s: float = Field(0.8, gt=0)
+    lateral_noise_mps: float = Field(0.003, ge=0)
+    lateral_noise_tau_s: float = Field(0.4, gt=0)
+    yaw_noise_rad_s: float = Field(0.03, ge=0)
+    reaction_delay_s: tuple[float, float] = (0.05, 0.15)
+    stop_delay_s: tuple[float, float] = (0.1, 0.3)
+    stop_margin_fraction: tuple[float, float] = (0.012, 0.035)
+    final_fraction: float = Field(0.05, gt=0, lt=1)
+    no_contact_speed_factor: float = Field(0.3, ge=0, le=1)
+    hold_s: float = Field(0.5, ge=0)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "ExpertConfig":
+        if self.speed_min_mps > self.speed_max_mps:
+            raise ValueError(f"speed_min_mps {self.speed_min_mps} > speed_max_mps {self.speed_max_mps}")
+        if self.speed_max_mps > MAX_TCP_SPEED_MPS:
+            raise ValueError(f"speed_max_mps {self.speed_max_mps} exceeds the {MAX_TCP_SPEED_MPS} m/s limit")
+        for name in ("reaction_delay_s", "stop_delay_s", "stop_margin_fraction"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{name} must be a range 0 <= min <= max, got {(lo, hi)}")
+        if self.stop_margin_fraction[1] >= self.final_fraction:
+            raise ValueError(f"stop_margin_fraction {self.stop_margin_fraction} must lie inside final_fraction "
+                             f"{self.final_fraction}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertCommand:
+    """One expert decision.
+
+    Attributes:
+        transform_tcp_to_world: arm -> (4, 4) commanded TCP pose.
+        gripper: (2,) commanded openings [m] (left, right).
+        action: (16,) the command as a cartesian vector (spaces layout).
+        stopped: the expert has decided the trace is complete and holds still.
+        contact: the contact extracted from this frame's tactile image (None = no contact).
+        completion: the expert's completion estimate in [0, 1] (from the "eyes").
+        velocity: (3,) commanded right-TCP linear velocity [m/s] in the world frame.
+        yaw_rate: commanded yaw rate about the pad normal [rad/s].
+    """
+
+    transform_tcp_to_world: dict[str, np.ndarray]
+    gripper: np.ndarray
+    action: np.ndarray
+    stopped: bool
+    contact: Contact | None
+    completion: float
+    velocity: np.ndarray
+    yaw_rate: float
+
+
+class TactileServoExpert:
+    """The scripted tactile-servo teleoperator (module docstring for the control law).
+
+    Args:
+        pad: the tactile pad imaged by the tactile camera (for eq. 7).
+        transform_pad_to_tcp: (4, 4) pose of the right pad in the right TCP frame.
+        config: :class:`ExpertConfig`.
+        extractor: contact extractor (default: the project's with its default config).
+    """
+
+    def __init__(self, pad: TactilePad, transform_pad_to_tcp: np.ndarray, config: ExpertConfig | None = None,
+                 extractor: ContactExtractor | None = None):
+        self.pad = pad
+        self.transform_pad_to_tcp = np.asarray(transform_pad_to_tcp, dtype=float)
+        if self.transform_pad_to_tcp.shape != (4, 4):
+            raise InputError("transform_pad_to_tcp", "(4, 4) transform", describe_array(self.transform_pad_to_tcp))
+        self.config = config if config is not None else ExpertConfig()
+        self.extractor = extractor if extractor is not None else ContactExtractor()
+        self._started = False
+
+    # ------------------------------------------------------------------ episode state
+    def reset(self, seed: int, transform_tcp_to_world: dict[str, np.ndarray], gripper: np.ndarray,
+              p0: np.ndarray, length_m: float) -> None:
+        """Start an episode from the current TCP poses and sample the episode's imperfection.
+
+        Args:
+            seed: the episode's seed (speed profile, noise, delays, stop margin).
+            transform_tcp_to_world: arm -> (4, 4) current TCP poses (the first targets).
+            gripper: (2,) current openings [m].
+            p0: (3,) the fixed (holding) point in the world [m].
+            length_m: object length ``L`` from ``p_0`` to the free end [m].
+        """
+        c = self.config
+        self.rng = np.random.default_rng(seed)
+        dt = 1.0 / c.fps
+        self.dt = dt
+        self.targets = {arm: np.array(t, dtype=float) for arm, t in transform_tcp_to_world.items()}
+        self.gripper = np.asarray(gripper, dtype=float).copy()
+        self.p0 = np.asarray(p0, dtype=float).copy()
+        self.length_m = float(length_m)
+        self.reaction_frames = int(round(self.rng.uniform(*c.reaction_delay_s) * c.fps))
+        self.stop_frames = int(round(self.rng.uniform(*c.stop_delay_s) * c.fps))
+        self.stop_margin_m = float(self.rng.uniform(*c.stop_margin_fraction)) * self.length_m
+        # slow speed modulation: two random sinusoids mapped into [speed_min, speed_max]
+        self._speed_freqs = self.rng.uniform(0.5, 1.5, 2) / c.speed_period_s
+        self._speed_phases = self.rng.uniform(0.0, 2 * math.pi, 2)
+        self._contacts: collections.deque = collections.deque(maxlen=self.reaction_frames + 1)
+        self._eyes: collections.deque = collections.deque(maxlen=self.stop_frames + 1)
+        self._noise_v = 0.0
+        self._prev_offset: float | None = None
+        self.frame = 0
+        self.stopped = False
+        self.stop_time_s: float | None = None
+        self.arc_at_stop: float | None = None
+        self.speed = 0.0
+        self._started = True
+
+    def parameters(self) -> dict:
+        """The episode's sampled imperfection and the config (JSON-friendly, for the episode meta)."""
+        return {"config": self.config.model_dump(mode="json"), "reaction_frames": self.reaction_frames,
+                "stop_frames": self.stop_frames, "stop_margin_m": self.stop_margin_m}
+
+    # ------------------------------------------------------------------ control law
+    def _speed_profile(self, t: float) -> float:
+        c = self.config
+        s = 0.5 + 0.25 * sum(math.sin(2 * math.pi * f * t + ph) for f, ph in zip(self._speed_freqs,
+                                                                                   self._speed_phases))
+        speed = c.speed_min_mps + (c.speed_max_mps - c.speed_min_mps) * min(max(s, 0.0), 1.0)
+        if c.ramp_s > 0:
+            speed *= min(1.0, t / c.ramp_s)
+        return speed
+
+    def _contact_in_pad(self, contact: Contact) -> tuple[float, float]:
+        """(offset across the object [m], tilt [rad]) of a contact in the pad frame (eq. 7)."""
+        xyz = self.pad.pixel_to_pad(np.array([contact.u, contact.v]))
+        return float(xyz[1]), float(contact.angle_rad)
+
+    def step(self, tactile: np.ndarray, arc_true_m: float) -> ExpertCommand:
+        """One 30 Hz decision from this frame's rendered tactile image.
+
+        Args:
+            tactile: RGB uint8 (H, W, 3) tactile image (the pad's resolution).
+            arc_true_m: ground-truth arc position of the contact from ``p_0`` [m] — the
+                "human's eyes" on the top view; used only to decide when to stop.
+
+        Raises:
+            InputError: called before :meth:`reset`.
+        """
+        if not self._started:
+            raise InputError("expert", "reset() before step()", "step() on a fresh expert")
+        c, dt = self.config, self.dt
+        t = self.frame * dt
+        self.frame += 1
+        contact = self.extractor.extract(tactile)
+        self._contacts.append(contact)
+        self._eyes.append(float(arc_true_m))
+        seen = self._contacts[0]                    # the contact from reaction_frames ago
+        arc_seen = self._eyes[0]                    # the end as seen stop_frames ago
+        right = self.targets["right"]
+        r_tcp = right[:3, :3]
+        r_pad = r_tcp @ self.transform_pad_to_tcp[:3, :3]
+        u_axis, v_axis, normal = r_pad[:, 0], r_pad[:, 1], r_pad[:, 2]
+        velocity = np.zeros(3)
+        yaw_rate = 0.0
+        if not self.stopped:
+            # the stop: anticipate the eyes' delay at the current speed
+            remaining = self.length_m - arc_seen - self.speed * self.stop_frames * dt
+            if remaining <= self.stop_margin_m:
+                self.stopped, self.stop_time_s, self.arc_at_stop = True, t, float(arc_true_m)
+        if not self.stopped:
+            speed = self._speed_profile(t)
+            if seen is None:
+                speed *= c.no_contact_speed_factor
+                direction = u_axis
+                lateral = 0.0
+                self._prev_offset = None
+            else:
+                offset, tilt = self._contact_in_pad(seen)
+                direction = math.cos(tilt) * u_axis + math.sin(tilt) * v_axis
+                d_offset = 0.0 if self._prev_offset is None else (offset - self._prev_offset) / dt
+                self._prev_offset = offset
+                lateral = c.centre_gain_per_s * offset + c.centre_damping_s * d_offset
+                lateral = float(np.clip(lateral, -c.max_lateral_speed_mps, c.max_lateral_speed_mps))
+                yaw_rate = float(np.clip(c.yaw_gain_per_s * tilt, -c.max_yaw_rate_rad_s, c.max_yaw_rate_rad_s))
+            # away from p_0
+            if np.dot(direction, right[:3, 3] - self.p0) < 0:
+                direction = -direction
+            # OU lateral noise velocity (exact discretisation) and yaw jitter
+            a = math.exp(-dt / c.lateral_noise_tau_s)
+            self._noise_v = a * self._noise_v + c.lateral_noise_mps * math.sqrt(1 - a * a) * self.rng.standard_normal()
+            yaw_rate += c.yaw_noise_rad_s * float(self.rng.standard_normal())
+            velocity = speed * direction + (lateral + self._noise_v) * v_axis
+            norm = float(np.linalg.norm(velocity))
+            if norm > MAX_TCP_SPEED_MPS:
+                velocity *= MAX_TCP_SPEED_MPS / norm
+            self.speed = speed
+            new = right.copy()
+            new[:3, 3] = right[:3, 3] + velocity * dt
+            new[:3, :3] = rotation_about_axis(normal, yaw_rate * dt) @ r_tcp
+            self.targets["right"] = new
+        else:
+            self.speed = 0.0
+        if self.stopped:
+            completion = 1.0
+        else:
+            stop_arc = max(self.length_m - self.stop_margin_m, 1e-9)
+            completion = float(np.clip(arc_true_m / stop_arc, 0.0, 0.99))
+        return ExpertCommand(transform_tcp_to_world={a: m.copy() for a, m in self.targets.items()},
+                             gripper=self.gripper.copy(), action=self.action_vector(), stopped=self.stopped,
+                             contact=contact, completion=completion, velocity=velocity, yaw_rate=yaw_rate)
+
+    def action_vector(self) -> np.ndarray:
+        """(16,) the current command as a cartesian vector (left pose, right pose, grippers)."""
+        ee = np.concatenate([matrix_to_pose(self.targets["left"]), matrix_to_pose(self.targets["right"])])
+        return cartesian_vector(ee, self.gripper)
+
+
+class ExpertPolicy(Policy):
+    """The expert behind the :class:`~vitac.runtime.policy_base.Policy` interface.
+
+    ``predict`` runs one expert step on the tactile image and returns a ``chunk_size``-step
+    chunk that extrapolates the current command at constant velocity (the expert re-plans at
+    every call, so execute only the first few actions); the completion of the chunk comes from
+    the expert's "eyes" (ground truth through ``arc_true``). The top image is not used.
+
+    Args:
+        expert: the :class:`TactileServoExpert`.
+        arc_true: callable returning the ground-truth arc position of the contact [m].
+        start: callable returning ``(seed, transform_tcp_to_world, gripper, p0, length_m)`` for
+            :meth:`TactileServoExpert.reset`, called at the first predict after :meth:`reset`.
+        chunk_size: actions per chunk (k).
+    """
+
+    state_space = "cartesian"
+
+    def __init__(self, expert: TactileServoExpert, arc_true: Callable[[], float],
+                 start: Callable[[], tuple], chunk_size: int = 10):
+        if chunk_size < 1:
+            raise InputError("chunk_size", ">= 1", repr(chunk_size))
+        self.expert, self.arc_true, self.start = expert, arc_true, start
+        self.chunk_size = int(chunk_size)
+        self.fps = expert.config.fps
+        self._fresh = True
+
+    def reset(self) -> None:
+        """Forget the episode; the next predict restarts the expert from the current poses."""
+        self._fresh = True
+
+    def predict(self, state: np.ndarray, top: np.ndarray, tactile: np.ndarray) -> PolicyOutput:
+        """Chunk (k, 16) and completion (k,) from the tactile image (``state`` checked, unused)."""
+        split_cartesian(np.asarray(state, dtype=float))        # validates the (16,) state
+        if self._fresh:
+            self.expert.reset(*self.start())
+            self._fresh = False
+        cmd = self.expert.step(tactile, float(self.arc_true()))
+        k, dt = self.chunk_size, self.expert.dt
+        actions = np.repeat(cmd.action[None, :], k, axis=0)
+        if not cmd.stopped:
+            right = cmd.transform_tcp_to_world["right"]
+            normal = (right[:3, :3] @ self.expert.transform_pad_to_tcp[:3, :3])[:, 2]
+            for i in range(1, k):
+                m = right.copy()
+                m[:3, 3] += cmd.velocity * dt * i
+                m[:3, :3] = rotation_about_axis(normal, cmd.yaw_rate * dt * i) @ right[:3, :3]
+                actions[i, 7:14] = matrix_to_pose(m)
+        completion = np.full(k, cmd.completion)
+        if not cmd.stopped:
+            stop_arc = max(self.expert.length_m - self.expert.stop_margin_m, 1e-9)
+            step_arc = self.expert.speed * dt / stop_arc
+            completion = np.clip(cmd.completion + step_arc * np.arange(k), 0.0, 0.99)
+        return PolicyOutput(actions=actions.astype(np.float64), completion=completion.astype(np.float64))
