@@ -80,6 +80,9 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
 
     if not calibration:
         raise ValueError("int8 quantization needs calibration frames from episode files")
+    # onnxruntime computes the ranges every `group` frames and fails ("No data is collected")
+    # when the frame count is a multiple of it: pick a group size that leaves a remainder.
+    group = next((g for g in (CALIBRATION_GROUP, 3, 5, 7, 6, 2) if len(calibration) % g), None)
     keep = float32_nodes(model)
     exclude = sorted({n for names in keep.values() for n in names})
     n_quant = sum(1 for n in model.graph.node if n.op_type in QUANTIZED_OPS and n.name not in exclude)
@@ -90,7 +93,7 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
                         reduce_range=reduce_range, op_types_to_quantize=list(QUANTIZED_OPS),
                         nodes_to_exclude=exclude, calibrate_method=CalibrationMethod.MinMax,
-                        extra_options={"CalibMaxIntermediateOutputs": CALIBRATION_GROUP,
+                        extra_options={"CalibMaxIntermediateOutputs": group,
                                        "ActivationSymmetric": False, "WeightSymmetric": True})
         quantized = onnx.load_model(dst)
     quantized.ir_version = max(model.ir_version, 8)

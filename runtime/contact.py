@@ -17,17 +17,19 @@ imprint, brighter or darker than the gel):
 3. the imprint signal: the difference to a reference frame of the untouched gel when one
    is set (this cancels illumination gradients and markers, the way real sensors are used),
    else to the gel estimated by a grey opening/closing much wider than an imprint
-   (``background="tophat"``);
+   (``background="tophat"``), the polarity decided per frame when set to ``"auto"``;
 4. threshold of that signal (``polarity``: brighter, darker, or either), Gaussian filter of
    the mask (removes marker-sized specks and noise, closes small gaps), contours;
 5. the largest contour, if its area is at least ``min_area_fraction`` of the image, is
    fitted with an ellipse (``cv2.fitEllipse``, at least 5 points). A contour that touches
-   the image border (a band crossing the pad) or for which the fit is degenerate is
-   characterised by PCA of its region instead: a least-squares ellipse through a clipped
-   outline is biased (up to ~9 px at 480 px on bands crossing the pad), whereas the region
-   centroid of a band crossing two opposite sides is exactly the midpoint of its centre
-   line, and its principal axis is the band direction (to < 1.5 deg for bands up to ~1/4
-   of the pad wide).
+   the image border or for which the fit is degenerate is characterised by PCA of its
+   region instead (centroid and principal axis): a least-squares ellipse through an
+   outline clipped by the field of view is biased (up to ~9 px at 480 px measured on bands
+   crossing the pad). A region that spans the image (touches two opposite sides: a cable
+   or hem crossing the pad) gives the midpoint of its centre line inside the image — the
+   principal axis through the centroid, clipped to the image — as the contact, its visible
+   length as ``major_px`` and its mean width as ``minor_px``; the principal axis is the
+   band direction to < 1.5 deg for bands up to ~1/4 of the pad wide.
 
 "No contact" (nothing above threshold, or only specks smaller than the minimum area) is
 returned as ``None``, never as a guessed point.
@@ -47,41 +49,44 @@ from vitac.runtime.errors import InputError, describe_array
 
 __all__ = ["ContactConfig", "Contact", "ContactExtractor", "centre_weight", "draw_contact"]
 
-_COARSE = 4  # the gel estimate without a reference is computed 4x coarser than the working image
 
 
 class ContactConfig(ConfigModel):
-    """Settings of the contact pipeline; lengths in [px] of the input tactile image.
+    """Settings of the contact pipeline.
+
+    Lengths are fractions of the tactile image's shorter side, so one configuration serves
+    a pad imaged at 480, 240 or 96 px (at 480 px: blur sigma 6 px, tophat square 200 px).
 
     Attributes:
         polarity: ``"bright"`` (imprint brighter than the gel), ``"dark"`` (darker) or
-            ``"auto"`` (either: the absolute difference).
+            ``"auto"`` (with a reference frame: either, the absolute difference; without
+            one: the polarity with the larger signal, decided per frame).
         threshold: minimum imprint signal in [grey levels] (difference to the reference
-            frame or to the fitted illumination, at the working resolution).
+            frame or to the estimated gel, at the working resolution).
         relative_threshold: optional extra threshold as a fraction of the strongest signal
             in the frame (``max(threshold, relative_threshold * peak)``); 0 disables it.
-        blur_sigma_px: standard deviation of the Gaussian filter applied to the thresholded
-            mask in [px]; specks much smaller than it (markers, noise) vanish. 0 disables it.
+        blur_sigma: standard deviation of the Gaussian filter applied to the thresholded
+            mask; specks much smaller than it (markers, noise) vanish. 0 disables it.
         min_area_fraction: smallest contact area as a fraction of the image area; smaller
             regions are "no contact".
         working_size_px: the image is halved (exact 2x box filter) while both sides stay at
-            least this large; 120 suits a 480 px pad.
+            least this large [px]; 120 makes a 480 px frame cost ~0.2-0.3 ms.
         background: gel model used when no reference frame is set: ``"tophat"`` (grey
             opening/closing, which keeps smooth illumination and removes imprints narrower
-            than ``background_size_px``) or ``"constant"`` (the median grey level).
-        background_size_px: side of the ``"tophat"`` square in [px]; imprints must be
-            narrower than about 0.7 of it to be found without a reference frame.
+            than ``background_size``) or ``"constant"`` (the median grey level).
+        background_size: side of the ``"tophat"`` square; imprints must be narrower than
+            about half of it to be found without a reference frame.
         min_ellipse_points: fewest contour points for an ellipse fit (at least 5).
     """
 
     polarity: Literal["auto", "bright", "dark"] = "auto"
     threshold: float = Field(15.0, gt=0, le=255)
     relative_threshold: float = Field(0.0, ge=0, lt=1)
-    blur_sigma_px: float = Field(6.0, ge=0, le=100)
+    blur_sigma: float = Field(0.0125, ge=0, le=0.25)
     min_area_fraction: float = Field(0.002, gt=0, lt=1)
     working_size_px: int = Field(120, ge=8)
     background: Literal["tophat", "constant"] = "tophat"
-    background_size_px: float = Field(200.0, gt=0)
+    background_size: float = Field(0.42, gt=0, le=1)
     min_ellipse_points: int = Field(5, ge=5)
 
 
@@ -179,46 +184,53 @@ class ContactExtractor:
             f *= 2
         return grey, f
 
-    def _background(self, grey: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray, str]:
+    def _background(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
         """Gel estimates (lower, upper), float32 (h, w), and the likelier polarity, without a reference.
 
         ``"tophat"``: the grey opening (under bright imprints) and closing (over dark ones)
-        of the image with a square of side ``background_size_px``, after a 5x5 median that
-        removes markers, computed on a 4x coarser grid and upsampled bilinearly:
-        illumination gradients and vignetting pass, imprints narrower than the square are
-        removed. An opening is only right for bright imprints (a dark one spreads in it, and
-        vice versa), so the polarity is decided first against a median of the same size,
-        which is unbiased for both: the side with the larger above-threshold signal mass.
+        with a square of side ``background_size``, computed on a 2x coarser grid after a
+        small closing that removes markers (dark dots), upsampled bilinearly: illumination
+        gradients and vignetting pass, imprints narrower than the square are removed. An
+        opening is only right under bright imprints (a dark one spreads in it, and vice
+        versa), so the polarity is decided first against a median of the same size, which is
+        unbiased for both: the side with the larger above-threshold signal mass.
         ``"constant"``: the median grey level, for both.
         """
-        thr = self.config.threshold
-        despeckled = cv2.medianBlur(grey, 5)
-        if self.config.background == "constant":
+        cfg = self.config
+        h, w = grey.shape
+        side = min(h, w)
+        # markers are ~1 % of the pad across: a closing ~4 % wide removes them
+        m = max(3, int(round(0.04 * side)) | 1)
+        despeckled = cv2.morphologyEx(grey, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (m, m)))
+        if cfg.background == "constant":
             level = float(np.median(despeckled))
             flat = np.full(grey.shape, level, np.float32)
             r = despeckled.astype(np.float32) - level
-        else:
-            h, w = grey.shape
-            hc, wc = max(1, h // _COARSE), max(1, w // _COARSE)
-            coarse = cv2.resize(despeckled, (wc, hc), interpolation=cv2.INTER_AREA)
-            k = max(3, int(round(self.config.background_size_px / (f * w / wc))) | 1)
-            kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-            # replicated borders (padded by hand: morphologyEx ignores borderType here); clipped
-            # windows would lift the closing where the gel darkens outwards, and vice versa
-            pad = k // 2
-            padded = cv2.copyMakeBorder(coarse, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-            opened = cv2.morphologyEx(padded, cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
-            closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
-            median = cv2.medianBlur(padded, min(k, 255))[pad:pad + hc, pad:pad + wc]
-            lower = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-            upper = cv2.resize(closed, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-            r = coarse.astype(np.float32) - median.astype(np.float32)
-            flat = None
-        bright, dark = float(r[r > thr].sum()), float(-r[r < -thr].sum())
-        polarity = "bright" if bright >= dark else "dark"
-        if flat is not None:
-            return flat, flat, polarity
-        return lower, upper, polarity
+            bright, dark = float(r[r > cfg.threshold].sum()), float(-r[r < -cfg.threshold].sum())
+            return flat, flat, "bright" if bright >= dark else "dark"
+        hc, wc = max(1, h // 2), max(1, w // 2)
+        coarse = cv2.resize(despeckled, (wc, hc), interpolation=cv2.INTER_AREA)
+        k = max(3, int(round(cfg.background_size * min(hc, wc))) | 1)
+        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+        # replicated borders (padded by hand: morphologyEx ignores borderType here); clipped
+        # windows would lift the closing where the gel darkens outwards, and vice versa
+        pad = k // 2
+        padded = cv2.copyMakeBorder(coarse, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+        opened = cv2.morphologyEx(padded, cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
+        closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
+        lower = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        upper = cv2.resize(closed, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        if cfg.polarity != "auto":
+            return lower, upper, cfg.polarity
+        # the polarity vote on a grid 4x coarser again (a large median is costly)
+        hv, wv = max(1, hc // 4), max(1, wc // 4)
+        vote = cv2.resize(coarse, (wv, hv), interpolation=cv2.INTER_AREA)
+        kv = max(3, int(round(cfg.background_size * min(hv, wv))) | 1)
+        pv = kv // 2
+        median = cv2.medianBlur(cv2.copyMakeBorder(vote, pv, pv, pv, pv, cv2.BORDER_REPLICATE), kv)[pv:pv + hv, pv:pv + wv]
+        r = vote.astype(np.float32) - median.astype(np.float32)
+        bright, dark = float(r[r > cfg.threshold].sum()), float(-r[r < -cfg.threshold].sum())
+        return lower, upper, "bright" if bright >= dark else "dark"
 
     def contact_mask(self, tactile: np.ndarray) -> tuple[np.ndarray, int]:
         """The filtered contact mask (uint8 0/255, working resolution) and the downscale factor.
@@ -237,14 +249,13 @@ class ContactExtractor:
             if signal is None:
                 signal = np.abs(diff)
         else:
-            lower, upper, polarity_hint = self._background(grey, f)
-            polarity = polarity_hint if cfg.polarity == "auto" else cfg.polarity
+            lower, upper, polarity = self._background(grey)
             signal = grey_f - lower if polarity == "bright" else upper - grey_f
         thr = cfg.threshold
         if cfg.relative_threshold > 0:
             thr = max(thr, cfg.relative_threshold * float(signal.max()))
         mask = (signal > thr).view(np.uint8)
-        sigma = cfg.blur_sigma_px / f
+        sigma = cfg.blur_sigma * min(tactile.shape[:2]) / f
         if sigma >= 0.3:  # float32: OpenCV's bit-exact uint8 Gaussian is 4x slower
             k = 2 * int(math.ceil(3 * sigma)) + 1
             mask = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_REPLICATE)
@@ -284,13 +295,27 @@ class ContactExtractor:
             (cu, cv_), (d1, d2), deg = cv2.fitEllipse(contour)
             x0, y0 = pts.min(axis=0)
             x1, y1 = pts.max(axis=0)
-            if (all(math.isfinite(x) for x in (cu, cv_, d1, d2, deg)) and min(d1, d2) > 0
+            if (cv2.contourArea(contour) > 0 and all(math.isfinite(x) for x in (cu, cv_, d1, d2, deg))
+                    and min(d1, d2) > 0
                     and x0 - 0.5 <= cu <= x1 + 0.5 and y0 - 0.5 <= cv_ <= y1 + 0.5
                     and max(d1, d2) <= 2.0 * max(x1 - x0, y1 - y0) + 2.0):
                 angle = math.radians(deg) if d1 >= d2 else math.radians(deg) + math.pi / 2
                 # the contour runs through boundary-pixel centres: the region edge is 0.5 px further out
                 return cu, cv_, angle, max(d1, d2) + 1.0, min(d1, d2) + 1.0, "ellipse"
-        return self._pca(contour, pts)
+        cu, cv_, angle, major, minor, method = self._pca(contour, pts)
+        spans = ((pts[:, 0] <= 0).any() and (pts[:, 0] >= w - 1).any()) or ((pts[:, 1] <= 0).any() and (pts[:, 1] >= h - 1).any())
+        if spans:
+            # a band across the pad: its centre line is the principal axis through the centroid;
+            # the contact is that line's midpoint inside the image. This takes the position along
+            # the band from the image box, not from the mask's pixel-quantised ends and edges.
+            segment = _clip_line_to_box(cu, cv_, angle, w, h)
+            if segment is not None:
+                (u0, v0), (u1, v1) = segment
+                length = math.hypot(u1 - u0, v1 - v0)
+                if length > 1.0:
+                    area = cv2.contourArea(contour) + 0.5 * len(pts) + 1.0
+                    return (u0 + u1) / 2, (v0 + v1) / 2, angle, length, area / length, method
+        return cu, cv_, angle, major, minor, method
 
     @staticmethod
     def _pca(contour: np.ndarray, pts: np.ndarray) -> tuple[float, float, float, float, float, str]:
@@ -310,6 +335,23 @@ class ContactExtractor:
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
         # a uniform ellipse with full axes (A, B) has variances A^2 / 16 and B^2 / 16
         return float(cu), float(cv_), angle, 4 * math.sqrt(l1) + 1.0, 4 * math.sqrt(l2) + 1.0, "pca"
+
+
+def _clip_line_to_box(u: float, v: float, angle: float, w: int, h: int
+                      ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """End points of the line through ``(u, v)`` at ``angle`` inside ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``."""
+    d = (math.cos(angle), math.sin(angle))
+    t0, t1 = -math.inf, math.inf
+    for p, dk, hi in ((u, d[0], w - 0.5), (v, d[1], h - 0.5)):
+        if abs(dk) < 1e-12:
+            if not -0.5 <= p <= hi:
+                return None
+            continue
+        a, b = (-0.5 - p) / dk, (hi - p) / dk
+        t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
+    if t0 > t1:
+        return None
+    return (u + t0 * d[0], v + t0 * d[1]), (u + t1 * d[0], v + t1 * d[1])
 
 
 def centre_weight(contact_uv: np.ndarray, centre_uv: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ What ``vitac episode show`` writes. Each tile shows one frame: the top camera an
 image side by side at the same height, the extracted contact point with its ellipse and major
 axis drawn on the tactile image (green; the sensing-region centre as a grey cross), and a
 caption with the frame index, its time [s], the completion label ``I`` when the file is
-labelled, and the centre weight ``w``. A title band names the file, object, kind, sim/real,
+labelled (``held`` on frames without contact, where the no-contact rule carries it), and the
+centre weight ``w``. A title band names the file, object, kind, sim/real,
 length and outcome. Drawn with OpenCV (its Hershey fonts are ASCII only).
 """
 from __future__ import annotations
@@ -86,7 +87,7 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], size: float = 0.5, c
 
 
 def render_contact_sheet(episode: "Episode", frames: int = 8, extractor: "ContactExtractor | None" = None,
-                         tile_height: int = 240, columns: int = 2) -> np.ndarray:
+                         tile_height: int = 240, columns: int | None = None) -> np.ndarray:
     """The contact sheet of ``episode`` as an RGB uint8 image.
 
     Args:
@@ -96,11 +97,11 @@ def render_contact_sheet(episode: "Episode", frames: int = 8, extractor: "Contac
             ``ContactExtractor()``. Labelled files show their stored contact when the
             extractor finds none.
         tile_height: height of each image in a tile [px].
-        columns: tiles per row.
+        columns: tiles per row; default about a 3:2 landscape sheet.
     """
     from vitac.runtime.contact import ContactExtractor
 
-    if tile_height < 32 or columns < 1:
+    if tile_height < 32 or (columns is not None and columns < 1):
         raise InputError("tile_height/columns", ">= 32 px and >= 1 column", f"{tile_height}, {columns}")
     extractor = extractor if extractor is not None else ContactExtractor()
     labels = episode.labels
@@ -120,13 +121,16 @@ def render_contact_sheet(episode: "Episode", frames: int = 8, extractor: "Contac
         tile[:tile_height, top.shape[1] + 4:] = tac
         text = f"#{i}  t={episode.timestamps[i]:.2f} s"
         if labels is not None:
-            text += f"  I={labels.completion[i]:.2f}  w={labels.centre_weight[i]:.2f}"
+            text += f"  I={labels.completion[i]:.2f}{' (held)' if not labels.has_contact[i] else ''}"
+            text += f"  w={labels.centre_weight[i]:.2f}"
         else:
             text += "  (unlabelled)"
         _text(tile, text, (6, tile_height + 18))
         tiles.append(tile)
     tile_w = max((t.shape[1] for t in tiles), default=2 * tile_height)
     tile_h = tile_height + caption_h
+    if columns is None:
+        columns = max(1, min(len(tiles), int(np.ceil(np.sqrt(len(tiles) * tile_h / tile_w * 1.5)))))
     rows = max(1, -(-len(tiles) // columns))
     pad, title_h = 8, 56
     sheet_w = max(columns * tile_w + (columns + 1) * pad, 640)

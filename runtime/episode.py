@@ -42,6 +42,10 @@ JPEG q90   40               26              0.07 / 2.3 px, no detection flips
 JPEG q75   19               11              0.10 / 2.3 px, no detection flips
 =========  ===============  ==============  ===========================================
 
+On the simulator's own 480x480 renders (shoelace, 20 frames) PNG is 409 kB (tactile) and
+177 kB (top) per frame, JPEG q95 66/40 kB and JPEG q90 40/29 kB, and JPEG shifts contacts
+by a median 0.02 px (max 0.1 px with the stored reference frame, 1.7 px without).
+
 So the top camera defaults to JPEG q90 (15x smaller than PNG; nothing is computed from it
 but the policy input), and the tactile image to lossless PNG level 1 (levels 3-9 save < 2 %
 on noisy sensor images and cost 1.3-40x the time) because the labels are computed from it and
@@ -54,16 +58,21 @@ memory and writes + ``flush()``-es every ``flush_every`` frames; :meth:`EpisodeW
 writes the closing mark and ``os.replace``-s to the final name. A crash never leaves a file
 under the final name; the ``.partial`` can be opened with ``Episode.open(path,
 allow_partial=True)`` or finalised with :func:`recover` (``vitac episode recover``), losing at
-most the frames since the last flush.
+most the frames since the last flush (with ``encode_workers``, also those still being encoded,
+at most ``4 * flush_every``). HDF5 is not journaled: a kill *during* a flush can in principle
+leave the ``.partial`` unreadable; 12 of 12 SIGKILLs at random moments of a recording were
+recovered in testing.
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import enum
 import json
 import logging
 import os
 import shutil
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Literal
@@ -77,7 +86,7 @@ from vitac.runtime.config import ConfigModel, build_config
 from vitac.runtime.errors import ConfigError, EpisodeError, InputError, describe_array
 from vitac.runtime.labels import Labels
 
-__all__ = ["EpisodeMeta", "EpisodeWriter", "Episode", "ImageCodec", "write_labels", "list_episodes",
+__all__ = ["EpisodeMeta", "EpisodeWriter", "Episode", "ImageCodec", "write_labels", "update_episode", "list_episodes",
            "recover", "partial_path", "SCHEMA", "SCHEMA_VERSION", "CAMERAS", "PARTIAL_SUFFIX"]
 
 log = logging.getLogger(__name__)
@@ -427,8 +436,15 @@ class EpisodeWriter:
         self._last_timestamp = t
         index = self._n
         self._n += 1
-        if self._n - self._n_flushed >= self.flush_every:
-            self.flush()
+        pending = self._n - self._n_flushed
+        if pending >= self.flush_every:
+            if self._pool is not None and pending >= 4 * self.flush_every:
+                # back-pressure: the encoders fall behind; wait for the oldest frame only, which
+                # paces the caller at the encoders' rate instead of stalling it for a whole backlog
+                for bufs in self._images.values():
+                    if isinstance(bufs[0], Future):
+                        bufs[0].result()
+            self.flush(wait=False)
         return index
 
     def add_event(self, time_s: float, kind: str, message: str, **data: Any) -> None:
@@ -468,34 +484,50 @@ class EpisodeWriter:
         return self._n
 
     # -- writing ------------------------------------------------------------------------
-    def flush(self) -> None:
-        """Write the buffered frames and events to the ``.partial`` file and flush it to disk."""
+    def flush(self, wait: bool = True) -> None:
+        """Write the buffered frames and events to the ``.partial`` file and flush it to disk.
+
+        Args:
+            wait: wait for background image encodes. With ``wait=False`` (what :meth:`append`
+                uses) only the leading frames whose images are encoded are written, so the
+                caller's thread never waits for an encoder.
+        """
         if self._closed:
             return
-        f, n0, n1 = self._file, self._n_flushed, self._n
-        if n1 > n0:
+        f, n0 = self._file, self._n_flushed
+        k = self._n - n0
+        if not wait and self._pool is not None:
+            k = 0
+            while k < self._n - n0 and all(not isinstance(b[k], Future) or b[k].done() for b in self._images.values()):
+                k += 1
+            if k == 0 and not self._events:
+                return
+        n1 = n0 + k
+        if k:
             for cam, bufs in self._images.items():
-                ds = f["observations/images"][cam]
+                ds = self._file["observations/images"][cam]
                 if ds.attrs["width"] == 0 and cam in self._image_shapes:
                     h, w = self._image_shapes[cam]
                     ds.attrs["height"], ds.attrs["width"] = h, w
                 ds.resize((n1,))
-                for i, buf in enumerate(bufs):
+                for i, buf in enumerate(bufs[:k]):
                     ds[n0 + i] = buf.result() if isinstance(buf, Future) else buf
-                bufs.clear()
+                del bufs[:k]
             for ds_path, buf in self._rows.items():
                 shape = self._shapes[ds_path]
                 if ds_path not in f:
                     f.create_dataset(ds_path, shape=(n0,) + shape, maxshape=(None,) + shape, dtype="f8",
                                      chunks=(128,) + shape, fillvalue=np.nan)
-                block = np.full((n1 - n0,) + shape, np.nan)
-                for i, row in enumerate(buf):
+                block = np.full((k,) + shape, np.nan)
+                for i, row in enumerate(buf[:k]):
                     if row is not None:
                         block[i] = row
                 ds = f[ds_path]
                 ds.resize((n1,) + shape)
                 ds[n0:n1] = block
-                buf.clear()
+                del buf[:k]
+                if ds_path == _TIMESTAMPS:
+                    f.attrs["duration_s"] = float(block[-1] + 1.0 / self.meta.fps)
             self._n_flushed = n1
         if self._events:
             ds = f["events"]
@@ -504,13 +536,9 @@ class EpisodeWriter:
             ds[e0:] = self._events
             self._events.clear()
         f.attrs["n_frames"] = n1
-        f.attrs["duration_s"] = self._duration()
         if self._outcome is not None:
             f.attrs["outcome"] = _dumps(self._outcome, "outcome")
         f.flush()
-
-    def _duration(self) -> float:
-        return float(self._last_timestamp + 1.0 / self.meta.fps) if self._n else 0.0
 
     def close(self) -> Path:
         """Flush, write the closing mark, and rename to the final name; returns it. Idempotent."""
@@ -578,7 +606,7 @@ def _frame_datasets(f: h5py.File) -> dict[str, h5py.Dataset]:
     return out
 
 
-def _open_h5(path: Path, mode: str) -> h5py.File:
+def _open_h5(path: Path, mode: str, locking: bool = True) -> h5py.File:
     if not path.exists():
         raise EpisodeError(path, "does not exist")
     if not path.is_file():
@@ -586,8 +614,15 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
     if not h5py.is_hdf5(path):
         raise EpisodeError(path, "is not an HDF5 file")
     try:
-        return h5py.File(path, mode)
+        try:
+            return h5py.File(path, mode, locking=locking)
+        except OSError as exc:
+            if locking or "locking flag" not in str(exc):
+                raise
+            return h5py.File(path, mode)  # this process holds it open with locking (its own writer)
     except OSError as exc:
+        if "unable to lock file" in str(exc):
+            raise EpisodeError(path, "is open for writing by another process (a recording in progress?)") from None
         raise EpisodeError(path, f"cannot be opened as HDF5 (truncated or corrupt?): {exc}") from None
 
 
@@ -685,7 +720,8 @@ class Episode:
         Args:
             path: the file.
             allow_partial: accept a file without the closing mark (a ``.partial`` left by a
-                crash); frames are cut to the shortest per-frame dataset.
+                crash, or one still being recorded, read without HDF5's file lock: best
+                effort); frames are cut to the shortest per-frame dataset.
 
         Raises:
             EpisodeError: missing, not HDF5, foreign (no vitac ``schema``), unknown schema
@@ -693,7 +729,8 @@ class Episode:
                 datasets of inconsistent length.
         """
         path = Path(path)
-        f = _open_h5(path, "r")
+        # a partial may be a live recording: read it without HDF5's file lock (best effort)
+        f = _open_h5(path, "r", locking=not allow_partial)
         try:
             _check_schema(f, path)
             complete = bool(f.attrs.get("complete", False))
@@ -812,11 +849,52 @@ class Episode:
         return out
 
 
-def write_labels(path: str | Path, labels: Labels) -> None:
-    """Write (or replace) ``/labels`` of a complete episode file, atomically.
+@contextlib.contextmanager
+def _directory_lock(directory: Path) -> Iterator[None]:
+    """Exclusive advisory lock (POSIX ``flock``) on a directory: serialises in-place updates."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - non-POSIX: no cross-process lock
+        yield
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
-    The file is copied to a temporary name in the same directory, the copy's ``/labels``
-    written, and the copy renamed over the original: a crash leaves the original intact.
+
+@contextlib.contextmanager
+def update_episode(path: str | Path) -> Iterator[h5py.File]:
+    """Modify a complete episode file atomically; yields the writable ``h5py.File`` of a copy.
+
+    The file is copied to a temporary name in the same directory, the block modifies the
+    copy, and the copy is renamed over the original only when the block exits without an
+    exception: a crash or an error leaves the original intact. Updates of files in the same
+    directory are serialised across processes (``flock`` on the directory), so two writers
+    (``vitac label`` and an outcome label from the server) never lose each other's change.
+
+    Raises:
+        EpisodeError: the file is not a complete vitac episode file.
+    """
+    path = Path(path)
+    with _directory_lock(path.parent):
+        Episode.open(path).close()  # refuse partial / foreign files before touching anything
+        tmp = path.with_name(f".{path.name}.update-{os.getpid()}.tmp")
+        try:
+            shutil.copyfile(path, tmp)
+            with h5py.File(tmp, "r+") as f:
+                yield f
+            _fsync_file(tmp)
+            os.replace(tmp, path)
+            _fsync_dir(path.parent)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+def write_labels(path: str | Path, labels: Labels) -> None:
+    """Write (or replace) ``/labels`` of a complete episode file, atomically (:func:`update_episode`).
 
     Raises:
         EpisodeError: the file is not a complete episode file.
@@ -825,29 +903,21 @@ def write_labels(path: str | Path, labels: Labels) -> None:
     path = Path(path)
     if not isinstance(labels, Labels):
         raise InputError("labels", "Labels", type(labels).__name__)
-    with Episode.open(path) as ep:
-        n = len(ep)
-    if len(labels) != n:
-        raise InputError("labels", f"arrays of the episode's length {n}", f"length {len(labels)}")
-    tmp = path.with_name(f".{path.name}.labels-{os.getpid()}.tmp")
-    try:
-        shutil.copyfile(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            if "labels" in f:
-                del f["labels"]
-            g = f.create_group("labels")
-            g.create_dataset("contact_uv", data=labels.contact_uv.astype(float))
-            g.create_dataset("completion", data=labels.completion.astype(float))
-            g.create_dataset("centre_weight", data=labels.centre_weight.astype(float))
-            if labels.contact_world is not None:
-                g.create_dataset("contact_world", data=labels.contact_world.astype(float))
-            g.attrs["info"] = _dumps(labels.info, "labels.info")
-            g.attrs["labelled_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        _fsync_file(tmp)
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    finally:
-        tmp.unlink(missing_ok=True)
+    info = _dumps(labels.info, "labels.info")
+    with update_episode(path) as f:
+        n = int(f.attrs["n_frames"])
+        if len(labels) != n:
+            raise InputError("labels", f"arrays of the episode's length {n}", f"length {len(labels)}")
+        if "labels" in f:
+            del f["labels"]
+        g = f.create_group("labels")
+        g.create_dataset("contact_uv", data=labels.contact_uv.astype(float))
+        g.create_dataset("completion", data=labels.completion.astype(float))
+        g.create_dataset("centre_weight", data=labels.centre_weight.astype(float))
+        if labels.contact_world is not None:
+            g.create_dataset("contact_world", data=labels.contact_world.astype(float))
+        g.attrs["info"] = info
+        g.attrs["labelled_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def list_episodes(directory: str | Path) -> list[Path]:

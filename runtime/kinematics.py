@@ -18,22 +18,10 @@ tool" TCP pointing down sits exactly on that seam).
 The two arms are kinematically decoupled, so each arm gets its own reduced 7-joint Pinocchio
 model (the other arm locked); IK for both arms is two independent 7-DoF solves.
 
-IK (:meth:`YumiKinematics.solve_ik`): Levenberg-Marquardt on the SE(3) error
-``e = log6(T_tcp^-1 T_target)`` (a twist in the TCP frame). Each iteration takes
-
-    dq = J_e^T (J_e J_e^T + lambda I)^-1 e,   J_e = Jlog6(T_target^-1 T_tcp) J_tcp^local,
-    lambda = damping + error_damping * ||e||^2                          (Sugihara 2011)
-
-adds, on the first iteration, ``(I - J_e^T (J_e J_e^T + lambda I)^-1 J_e) z`` with
-``z = clip(posture_gain (q_ready - q), +-posture_step_rad)`` (a pull towards the ready
-posture in the task's null space, so the redundant elbow DoF does not drift towards the
-limits over long warm-started motions), bounds ``|dq|`` by ``max_step_rad``, and honours
-joint limits by freezing the joints whose step would leave the limits (their Jacobian
-columns are removed and the step recomputed), then clamping. It stops when the position
-error is below ``position_tolerance_m`` and the rotation error below
-``rotation_tolerance_rad`` (success), after ``max_iterations``, or when the error stops
-decreasing (an unreachable target: success False, the best iterate and its
-residual are returned; never an exception). ``restarts`` (off by default) retries a failed
+IK (:meth:`YumiKinematics.solve_ik`): warm-started Levenberg-Marquardt on the SE(3) log
+error with a null-space pull towards the ready posture and joint limits honoured, per arm
+(:mod:`vitac.runtime.arm_ik`); it never raises for an unreachable target (success False,
+the best iterate and its residual). ``restarts`` (off by default) retries a failed
 arm from seeded random configurations: for one-off moves only, since a restart may land on
 another IK branch, a jump no streaming controller should follow.
 
@@ -61,16 +49,9 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-
-try:  # Eigen's Cholesky through eigenpy (a dependency of Pinocchio's bindings): ~3x faster than numpy at 6x6
-    from eigenpy import LLT as _LLT
-
-    def _solve_spd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return _LLT(a).solve(b)
-except ImportError:  # pragma: no cover
-    _solve_spd = np.linalg.solve
 from pydantic import Field, field_validator, model_validator
 
+from vitac.runtime.arm_ik import ArmChain, solve_arm_ik
 from vitac.runtime.assets import ASSETS_DIR
 from vitac.runtime.config import ConfigModel
 from vitac.runtime.errors import InputError, KinematicsError, describe_array
@@ -87,6 +68,8 @@ __all__ = [
     "BUNDLED_URDF", "READY_POSTURE", "DEFAULT_TRANSFORM_PAD_TO_TCP", "KinematicsConfig", "IKResult",
     "YumiKinematics", "ManipulabilityConfig", "ManipulabilityMonitor", "ManipulabilityReading",
 ]
+
+_EYE3 = np.eye(3)
 
 #: The bundled kinematics-only YuMi description.
 BUNDLED_URDF: Path = ASSETS_DIR / "yumi.urdf"
@@ -113,10 +96,6 @@ READY_POSTURE: tuple[float, ...] = (
 )
 
 
-def _arm_suffix(arm: str) -> str:
-    return {"left": "_l", "right": "_r"}[arm]
-
-
 class KinematicsConfig(ConfigModel):
     """Which robot description, frames and IK settings (validated at construction).
 
@@ -134,8 +113,8 @@ class KinematicsConfig(ConfigModel):
         position_tolerance_m: success when the TCP position error is below this [m].
         rotation_tolerance_rad: ... and the TCP rotation error below this [rad].
         max_step_rad: largest joint change of one IK iteration [rad].
-        posture_gain: fraction of the way back to the ready posture requested per iteration in
-            the null space of the TCP task (0 = off). Keeps the redundant (elbow) DoF from
+        posture_gain: fraction of the way back to the ready posture requested in the null
+            space of the TCP task (0 = off). Keeps the redundant (elbow) DoF from
             drifting towards the limits over long warm-started motions. Applied on the first
             iteration of each solve only (later iterations remove the small task error its
             curvature causes), each joint's pull bounded by ``posture_step_rad`` [rad].
@@ -143,6 +122,8 @@ class KinematicsConfig(ConfigModel):
         restarts: retries of a failed arm from uniform random configurations (0 = off; see
             the module docstring before turning it on).
         restart_seed: seed of the restart configurations (each call starts from it afresh).
+        limit_margin_rad: IK keeps every joint this far inside the URDF limits [rad]
+            (``lower``/``upper`` still report the URDF's own limits).
         stall_iterations: stop after this many consecutive iterations whose error decrease is
             below ``stall_ratio`` of the error (an unreachable target).
         stall_ratio: relative decrease of ``||e||^2`` counted as no progress.
@@ -165,6 +146,7 @@ class KinematicsConfig(ConfigModel):
     posture_step_rad: float = Field(0.01, gt=0.0)
     restarts: int = Field(0, ge=0)
     restart_seed: int = 0
+    limit_margin_rad: float = Field(0.0, ge=0.0, le=0.2)
     stall_iterations: int = Field(10, ge=1)
     stall_ratio: float = Field(1e-4, ge=0.0, lt=1.0)
     manipulability: ManipulabilityConfig = Field(default_factory=ManipulabilityConfig)
@@ -212,8 +194,8 @@ class IKResult:
     """The outcome of :meth:`YumiKinematics.solve_ik`.
 
     Attributes:
-        q: (14,) joint positions [rad] in ARM_JOINT_NAMES order (within limits); arms without
-            a target keep ``q_init``. On failure: the best iterate found.
+        q: (14,) joint positions [rad] in ARM_JOINT_NAMES order (within the limits, less
+            ``limit_margin_rad``); arms without a target keep ``q_init``. On failure: the best iterate found.
         success: every targeted arm reached both tolerances.
         position_error_m: largest TCP position error over the targeted arms [m].
         rotation_error_rad: largest TCP rotation error over the targeted arms [rad].
@@ -227,16 +209,6 @@ class IKResult:
     rotation_error_rad: float
     iterations: int
     failed_arms: tuple[str, ...] = ()
-
-
-class _ArmModel:
-    """One arm's reduced 7-joint Pinocchio model, its data and TCP frame (reused every call)."""
-
-    def __init__(self, model: pin.Model, frame_id: int, index: np.ndarray, lower: np.ndarray, upper: np.ndarray):
-        self.model, self.data, self.frame_id = model, model.createData(), frame_id
-        self.index = index                  # positions in the 14-vector of the reduced q entries
-        self.lower, self.upper = lower, upper
-        self.rest = np.zeros(7)             # null-space posture target (the ready posture)
 
 
 class YumiKinematics:
@@ -277,7 +249,7 @@ class YumiKinematics:
         self.lower = np.array(full.lowerPositionLimit[iq], dtype=float)
         self.upper = np.array(full.upperPositionLimit[iq], dtype=float)
         self.velocity_limit = np.array(full.velocityLimit[iq], dtype=float)
-        self._arms: dict[str, _ArmModel] = {}
+        self._arms: dict[str, ArmChain] = {}
         q_neutral = pin.neutral(full)
         for a, arm in enumerate(ARMS):
             frame = self.config.tcp_frames[arm]
@@ -293,7 +265,8 @@ class YumiKinematics:
             if len(reduced.supports[reduced.frames[fid].parentJoint]) != 8:   # universe + the 7 arm joints
                 raise KinematicsError(f"TCP frame {frame!r} of the {arm} arm in {str(self.urdf)!r} is not moved by "
                                       f"all of that arm's joints {ARM_JOINT_NAMES[7 * a:7 * a + 7]}")
-            self._arms[arm] = _ArmModel(reduced, fid, index, self.lower[index].copy(), self.upper[index].copy())
+            margin = self.config.limit_margin_rad
+            self._arms[arm] = ArmChain(reduced, fid, index, self.lower[index] + margin, self.upper[index] - margin)
         ready = self.config.ready_posture if self.config.ready_posture is not None else READY_POSTURE
         self._ready = np.array(ready, dtype=float)
         for m in self._arms.values():
@@ -302,6 +275,10 @@ class YumiKinematics:
         self._lock = threading.RLock()
 
     # ------------------------------------------------------------------ helpers
+    def arm_chain(self, arm: str) -> ArmChain:
+        """``arm``'s reduced Pinocchio model, data and TCP frame (for benches and tests; not locked)."""
+        return self._arms[self._check_arm(arm)]
+
     def arm_slice(self, arm: str) -> slice:
         """The slice of ``arm``'s 7 joints in a (14,) joint vector."""
         return slice(0, 7) if self._check_arm(arm) == "left" else slice(7, 14)
@@ -395,79 +372,26 @@ class YumiKinematics:
     def _check_target(arm: str, t: np.ndarray) -> pin.SE3:
         t = np.asarray(t, dtype=float)
         name = f"targets[{arm!r}]"
-        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+        if t.shape != (4, 4) or not np.isfinite(t).all():
             raise InputError(name, "finite (4, 4) transform_tcp_to_world", describe_array(t) if t.shape != (4, 4)
                              else "non-finite values")
         r = t[:3, :3]
-        if (np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or np.linalg.det(r) < 0.0
-                or np.abs(t[3] - (0, 0, 0, 1)).max() > 1e-12):
+        (a, b, c), (d, e, f), (g, h, i) = r.tolist()
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        x, y, z, w = t[3].tolist()
+        bottom = abs(x) + abs(y) + abs(z) + abs(w - 1.0)
+        if abs(det - 1.0) > 1e-6 or bottom > 1e-9 or np.abs(r.T @ r - _EYE3).max() > 1e-6:
             raise InputError(name, "a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)",
                              repr(t.tolist()))
         return pin.SE3(r.copy(), t[:3, 3].copy())
-
-    def _solve_arm(self, m: _ArmModel, target: pin.SE3,
-                   q0: np.ndarray) -> tuple[np.ndarray, bool, float, float, int]:
-        """LM iterations for one arm (module docstring); returns (q, success, pos_err, rot_err, iterations)."""
-        c = self.config
-        model, data, fid, lo, up = m.model, m.data, m.frame_id, m.lower, m.upper
-        tol_p2, tol_r2 = c.position_tolerance_m ** 2, c.rotation_tolerance_rad ** 2
-        gain, rest = c.posture_gain, m.rest
-        q = np.minimum(np.maximum(q0, lo), up)
-        best_q, best_e2, best_p2, best_r2 = q, np.inf, np.inf, np.inf
-        stalled, it = 0, 0
-        while True:
-            pin.computeJointJacobians(model, data, q)
-            t_tcp = pin.updateFramePlacement(model, data, fid)
-            t_err = t_tcp.actInv(target)                      # T_tcp^-1 T_target
-            e = pin.log6(t_err).vector
-            p = t_err.translation
-            p2, r2 = float(p @ p), float(e[3:] @ e[3:])
-            e2 = float(e @ e)
-            if e2 < best_e2 * (1.0 - c.stall_ratio):
-                stalled = 0
-            else:
-                stalled += 1
-            if e2 < best_e2:
-                best_q, best_e2, best_p2, best_r2 = q, e2, p2, r2
-            if p2 <= tol_p2 and r2 <= tol_r2:
-                return q, True, float(np.sqrt(p2)), float(np.sqrt(r2)), it
-            if it >= c.max_iterations or stalled >= c.stall_iterations:
-                return best_q, False, float(np.sqrt(best_p2)), float(np.sqrt(best_r2)), it
-            it += 1
-            jac = pin.Jlog6(t_err.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-            z = None
-            if it == 1 and gain > 0.0:                        # posture pull on the first iteration only
-                z = np.clip(gain * (rest - q), -c.posture_step_rad, c.posture_step_rad)
-            dq = self._lm_step(jac, e, e2, z)
-            q_new = q + dq
-            out = (q_new < lo) | (q_new > up)
-            if out.any():                                     # freeze joints pushed past a limit, re-solve
-                jac[:, out] = 0.0
-                if z is not None:
-                    z[out] = 0.0
-                dq = self._lm_step(jac, e, e2, z)
-                dq[out] = 0.0
-            peak = np.abs(dq).max()
-            if peak > c.max_step_rad:
-                dq *= c.max_step_rad / peak
-            q = np.minimum(np.maximum(q + dq, lo), up)
-
-    def _lm_step(self, jac: np.ndarray, e: np.ndarray, e2: float, z: np.ndarray | None) -> np.ndarray:
-        """``J^T (J J^T + lambda I)^-1 e`` plus the null-space projection ``(I - J^T (J J^T + lambda I)^-1 J) z``."""
-        c = self.config
-        a = jac @ jac.T
-        a.flat[::7] += c.damping + c.error_damping * e2
-        if z is None:
-            return jac.T @ _solve_spd(a, e)
-        return z + jac.T @ _solve_spd(a, e - jac @ z)     # = J^T A^-1 e + (I - J^T A^-1 J) z
 
     def solve_ik(self, targets: dict[str, np.ndarray], q_init: np.ndarray) -> IKResult:
         """Joint positions putting each named arm's TCP at its target, warm-started from ``q_init``.
 
         Args:
             targets: arm -> ``transform_tcp_to_world`` (4, 4) target; arms not named keep ``q_init``.
-            q_init: (14,) start [rad] (the current or last commanded joints); clamped into the
-                limits before iterating.
+            q_init: (14,) start [rad] (the current or last commanded joints); the targeted
+                arms' joints are clamped into the limits (less ``limit_margin_rad``) first.
 
         Returns:
             :class:`IKResult`; ``success`` False (not an exception) for an unreachable target.
@@ -487,16 +411,18 @@ class YumiKinematics:
         for arm, target in checked.items():
             m = self._arms[arm]
             with self._lock:
-                q_arm, ok, p_err, r_err, its = self._solve_arm(m, target, q_init[m.index])
-                if not ok and self.config.restarts:
+                sol = solve_arm_ik(m, target, q_init[m.index], self.config)
+                its = sol.iterations
+                if not sol.success and self.config.restarts:
                     rng = np.random.default_rng(self.config.restart_seed)
                     for _ in range(self.config.restarts):
-                        cand = self._solve_arm(m, target, rng.uniform(m.lower, m.upper))
-                        its += cand[4]
-                        if cand[1] or cand[2] < p_err:
-                            q_arm, ok, p_err, r_err = cand[:4]
-                        if ok:
+                        cand = solve_arm_ik(m, target, rng.uniform(m.lower, m.upper), self.config)
+                        its += cand.iterations
+                        if cand.success or cand.position_error_m < sol.position_error_m:
+                            sol = cand
+                        if sol.success:
                             break
+            q_arm, ok, p_err, r_err = sol.q, sol.success, sol.position_error_m, sol.rotation_error_rad
             q[m.index] = q_arm
             success &= ok
             p_max, r_max, it_max = max(p_max, p_err), max(r_max, r_err), max(it_max, its)
@@ -510,5 +436,4 @@ class YumiKinematics:
         ee = np.asarray(ee_pose, dtype=float)
         if ee.shape != (14,) or not np.all(np.isfinite(ee)):
             raise InputError("ee_pose", "finite (14,) left pose then right pose, x y z qw qx qy qz", describe_array(ee))
-        return self.solve_ik({arm: pose_to_matrix(ee[7 * ARMS.index(arm):7 * ARMS.index(arm) + 7]) for arm in arms},
-                             q_init)
+        return self.solve_ik({arm: pose_to_matrix(ee[self.arm_slice(arm)]) for arm in arms}, q_init)

@@ -20,7 +20,8 @@ eq. 8 the completion index, eq. 9 the task loss).
 Choices the paper leaves open (documented here, used everywhere):
 
 - ``p_0``, the fixed point, is the holding (left) gripper's TCP position at frame 0: the
-  object is pinched there for the whole demonstration.
+  object is pinched there for the whole demonstration. The sliding arm (with the tactile
+  sensor) is the right one unless ``meta.extra["sliding_arm"]`` says ``"left"``.
 - ``p_T`` is the world contact point of the *last frame with contact* (the end of the
   traced length, a demonstration ends at the object's end).
 - No-contact rule: frames before the first contact get ``I = 0``; a frame without contact
@@ -48,14 +49,16 @@ if TYPE_CHECKING:  # pragma: no cover - typing only (episode.py imports this mod
     from vitac.runtime.episode import Episode
 
 __all__ = ["Labels", "LabelError", "completion_index", "hold_no_contact", "contact_to_world",
-           "label_episode", "episode_pad", "episode_transform_pad_to_tcp", "SLIDING_ARM", "HOLDING_ARM"]
+           "label_episode", "episode_pad", "episode_arms", "episode_transform_pad_to_tcp", "SLIDING_ARM",
+           "HOLDING_ARM"]
 
 log = logging.getLogger(__name__)
 
-#: The arm that slides along the object and carries the tactile sensor.
+#: The arm that slides along the object and carries the tactile sensor (default).
 SLIDING_ARM = "right"
-#: The arm that holds the fixed end ``p_0``.
+#: The arm that holds the fixed end ``p_0`` (default).
 HOLDING_ARM = "left"
+_ARMS = ("left", "right")
 #: Smallest traced length ``||p_T - p_0||`` in [m] that can normalise a completion index.
 MIN_TRACED_LENGTH_M = 1e-3
 
@@ -100,7 +103,7 @@ class Labels:
             raise InputError("labels.centre_weight", f"({t},)", describe_array(self.centre_weight))
         if not np.all(np.isfinite(self.completion)) or np.any((self.completion < 0) | (self.completion > 1)):
             raise InputError("labels.completion", "finite values in [0, 1]",
-                             f"range [{np.nanmin(self.completion) if t else 0}, {np.nanmax(self.completion) if t else 0}]")
+                             f"range [{np.nanmin(self.completion)}, {np.nanmax(self.completion)}]")
         if not np.all(np.isfinite(self.centre_weight)) or np.any((self.centre_weight <= 0) | (self.centre_weight > 1)):
             raise InputError("labels.centre_weight", "finite values in (0, 1]", "values outside")
         if self.contact_world is not None:
@@ -168,7 +171,7 @@ def hold_no_contact(completion: np.ndarray) -> np.ndarray:
 
 
 def contact_to_world(contact_uv: np.ndarray, ee_pose: np.ndarray, pad: TactilePad,
-                     transform_pad_to_tcp: np.ndarray) -> np.ndarray:
+                     transform_pad_to_tcp: np.ndarray, sliding_arm: str = SLIDING_ARM) -> np.ndarray:
     """Contact pixels -> world points through the sliding gripper (paper eqs. 6-7).
 
     Args:
@@ -176,6 +179,7 @@ def contact_to_world(contact_uv: np.ndarray, ee_pose: np.ndarray, pad: TactilePa
         ee_pose: ``(T, 14)`` both TCP poses ``x y z qw qx qy qz`` per arm in the base frame [m].
         pad: the tactile pad geometry at the tactile image's resolution.
         transform_pad_to_tcp: ``(4, 4)`` pose of the pad frame in the sliding TCP frame.
+        sliding_arm: ``"left"`` or ``"right"``, the arm carrying the tactile sensor.
 
     Returns:
         ``(T, 3)`` contact points in the robot base frame [m]; NaN rows = no contact.
@@ -188,7 +192,7 @@ def contact_to_world(contact_uv: np.ndarray, ee_pose: np.ndarray, pad: TactilePa
         raise InputError("ee_pose", f"({uv.shape[0]}, 14)", describe_array(ee))
     p_pad = pad.pixel_to_pad(uv)                                                 # (T, 3)
     p_pad_h = np.concatenate([p_pad, np.ones((uv.shape[0], 1))], axis=1)        # (T, 4)
-    off = 7 * ("left", "right").index(SLIDING_ARM)
+    off = 7 * _ARMS.index(sliding_arm)
     out = np.full((uv.shape[0], 3), np.nan)
     for t in np.flatnonzero(np.all(np.isfinite(uv), axis=1)):
         transform_pad_to_world = pose_to_matrix(ee[t, off:off + 7]) @ transform_pad_to_tcp
@@ -220,20 +224,33 @@ def _as_transform(value: Any, name: str) -> np.ndarray:
     raise InputError(name, "a pose 7-vector (x y z qw qx qy qz) or a (4, 4) transform", describe_array(a))
 
 
+def episode_arms(episode: "Episode") -> tuple[str, str]:
+    """``(sliding_arm, holding_arm)`` of an episode: ``meta.extra["sliding_arm"]``, default right.
+
+    Raises:
+        LabelError: ``sliding_arm`` is not ``"left"`` or ``"right"``.
+    """
+    sliding = episode.meta.extra.get("sliding_arm", SLIDING_ARM)
+    if sliding not in _ARMS:
+        raise LabelError(episode.path, f"meta extra 'sliding_arm' must be 'left' or 'right', got {sliding!r}")
+    return sliding, _ARMS[1 - _ARMS.index(sliding)]
+
+
 def episode_transform_pad_to_tcp(episode: "Episode") -> np.ndarray:
     """``(4, 4)`` pad-in-TCP transform of the sliding gripper for an episode.
 
-    ``meta.extra["transform_pad_to_tcp"]`` (7-vector or 4x4) when present, else the
-    kinematics default ``KinematicsConfig().transform_pad_to_tcp["right"]``.
+    ``meta.extra["transform_pad_to_tcp"]`` (7-vector, 4x4, or arm -> either) when present,
+    else the kinematics default ``KinematicsConfig().transform_pad_to_tcp[sliding_arm]``.
     """
+    sliding, _ = episode_arms(episode)
     value = episode.meta.extra.get("transform_pad_to_tcp")
     if isinstance(value, dict):
-        value = value.get(SLIDING_ARM)
+        value = value.get(sliding)
     if value is not None:
         return _as_transform(value, "meta.extra.transform_pad_to_tcp")
     from vitac.runtime.kinematics import KinematicsConfig
 
-    return _as_transform(KinematicsConfig().transform_pad_to_tcp[SLIDING_ARM], "transform_pad_to_tcp")
+    return _as_transform(KinematicsConfig().transform_pad_to_tcp[sliding], "transform_pad_to_tcp")
 
 
 def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
@@ -252,6 +269,10 @@ def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
         fixed_point: ``p_0`` in the world frame [m]; default the holding (left) TCP position
             at frame 0.
 
+    Returns:
+        :class:`Labels` with ``contact_world`` and ``info`` (fixed and final points, traced
+        length, contact fraction, pad, transform, extractor settings).
+
     Raises:
         LabelError: the episode is empty or has no contact on any frame, or its traced length
             ``||p_T - p_0||`` is below 1 mm.
@@ -264,10 +285,15 @@ def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
         extractor = ContactExtractor(build_config(ContactConfig, data, episode.path) if data else None,
                                      reference=episode.tactile_reference)
     pad = pad if pad is not None else episode_pad(episode)
+    height, width = episode.image_size("tactile")
+    if (pad.image_width_px, pad.image_height_px) != (width, height):
+        raise InputError("pad", f"a TactilePad of the tactile image size {width}x{height} px (use pad.resized)",
+                         f"{pad.image_width_px}x{pad.image_height_px} px")
+    sliding, holding = episode_arms(episode)
     t_pad = (_as_transform(transform_pad_to_tcp, "transform_pad_to_tcp") if transform_pad_to_tcp is not None
              else episode_transform_pad_to_tcp(episode))
     ee = episode.ee_pose
-    off = 7 * ("left", "right").index(HOLDING_ARM)
+    off = 7 * _ARMS.index(holding)
     p0 = np.asarray(fixed_point, dtype=float) if fixed_point is not None else ee[0, off:off + 3].copy()
 
     uv = np.full((n, 2), np.nan)
@@ -279,7 +305,7 @@ def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
     if not np.any(has):
         raise LabelError(episode.path, f"no contact found on any of its {n} tactile frames "
                          "(wrong contact threshold/polarity, or the sensor saw nothing)")
-    world = contact_to_world(uv, ee, pad, t_pad)
+    world = contact_to_world(uv, ee, pad, t_pad, sliding)
     try:
         raw = completion_index(world, p0)
     except InputError as exc:
@@ -295,7 +321,7 @@ def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
         "fixed_point_m": p0.tolist(), "final_point_m": world[last].tolist(), "final_frame": last,
         "traced_length_m": float(np.linalg.norm(world[last] - p0)), "contact_fraction": float(has.mean()),
         "first_contact_frame": int(np.flatnonzero(has)[0]),
-        "sliding_arm": SLIDING_ARM, "holding_arm": HOLDING_ARM, "pad": pad.model_dump(),
+        "sliding_arm": sliding, "holding_arm": holding, "pad": pad.model_dump(),
         "transform_pad_to_tcp": t_pad.tolist(),
         "extractor": _extractor_config(extractor),
     }

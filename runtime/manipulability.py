@@ -18,10 +18,12 @@ with ``lambda_w = 0.2``. How ``w_max`` is obtained is the setting
 - ``"sampled"`` (default): per arm, the largest ``w`` over ``samples`` joint configurations
   drawn uniformly within the joint limits with the fixed ``seed``, then improved by
   ``refine_steps`` steps of random hill climbing (Gaussian steps of ``refine_step_rad``
-  annealed to a tenth, clamped to the limits) from the best sample; computed once when the monitor is built
-  (about 0.1 s). On the bundled YuMi this gives ``w_max`` = 0.0488 to 0.0492 depending on
-  the seed, within 1 % of the best value found with 100x more effort (0.0492); plain
-  sampling of 5,000 configurations gives 0.0482. An underestimate only makes the alert later.
+  annealed to a tenth, clamped to the limits) from each of the ``refine_starts`` best
+  samples; computed when a monitor is built (about 0.2 s, once per process and robot
+  description). On the bundled YuMi the defaults give ``w_max`` = 0.0492 for either arm
+  (0.04922 to 0.04925 over seeds; plain sampling of 5,000 configurations gives 0.0482).
+  ``w`` does not depend on joint 1 nor on the last joint, so both YuMi arms share it. An
+  underestimate only makes the alert later.
 - ``"config"``: the fixed per-arm values of :attr:`ManipulabilityConfig.w_max` (e.g. a value
   measured on the real set-up, or the paper's own maximum).
 - ``"running"``: the running maximum over the session, starting from ``w`` at the ready
@@ -44,6 +46,10 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["ManipulabilityConfig", "ManipulabilityReading", "ManipulabilityMonitor", "yoshikawa_manipulability",
            "sample_max_manipulability"]
+
+
+#: "sampled" maxima already computed in this process, keyed by robot description and settings.
+_SAMPLED_CACHE: dict[tuple, dict[str, float]] = {}
 
 
 def yoshikawa_manipulability(jacobian: np.ndarray) -> float:
@@ -70,7 +76,8 @@ class ManipulabilityConfig(ConfigModel):
         w_max_source: ``"sampled"``, ``"config"`` or ``"running"`` (module docstring).
         w_max: arm -> ``w_max`` used with ``w_max_source="config"``.
         samples: number of random configurations per arm for ``"sampled"``.
-        refine_steps: hill-climbing steps after sampling for ``"sampled"`` (0 = none).
+        refine_steps: hill-climbing steps per start after sampling for ``"sampled"`` (0 = none).
+        refine_starts: how many of the best samples the hill climbing starts from.
         refine_step_rad: standard deviation of a hill-climbing step [rad].
         seed: random seed for ``"sampled"``.
     """
@@ -79,8 +86,9 @@ class ManipulabilityConfig(ConfigModel):
     w_max_source: Literal["sampled", "config", "running"] = "sampled"
     w_max: dict[str, float] | None = None
     samples: int = Field(2000, ge=10)
-    refine_steps: int = Field(1000, ge=0)
+    refine_steps: int = Field(250, ge=0)
     refine_step_rad: float = Field(0.1, gt=0.0)
+    refine_starts: int = Field(4, ge=1)
     seed: int = 0
 
     @model_validator(mode="after")
@@ -117,27 +125,37 @@ class ManipulabilityReading:
         """True when either arm is near a singularity."""
         return any(self.alert.values())
 
+    def to_dict(self) -> dict[str, dict[str, float | bool]]:
+        """JSON-able ``{"w": {...}, "w_max": {...}, "ratio": {...}, "alert": {...}}``."""
+        return {"w": dict(self.w), "w_max": dict(self.w_max), "ratio": dict(self.ratio), "alert": dict(self.alert)}
+
 
 def sample_max_manipulability(kinematics: "YumiKinematics", arm: str, samples: int, seed: int,
-                              refine_steps: int = 0, refine_step_rad: float = 0.05) -> float:
+                              refine_steps: int = 0, refine_step_rad: float = 0.1, refine_starts: int = 1) -> float:
     """Largest ``w`` of ``arm`` over ``samples`` uniform random configurations within its limits,
-    then ``refine_steps`` of random hill climbing from the best (module docstring)."""
+    then ``refine_steps`` of random hill climbing from each of the ``refine_starts`` best
+    samples (module docstring)."""
     rng = np.random.default_rng(seed)
     q = kinematics.ready_posture()
-    lo, up = kinematics.lower[kinematics.arm_slice(arm)], kinematics.upper[kinematics.arm_slice(arm)]
     sl = kinematics.arm_slice(arm)
-    best, best_q = -1.0, q[sl].copy()
-    for row in rng.uniform(lo, up, size=(samples, 7)):
+    lo, up = kinematics.lower[sl], kinematics.upper[sl]
+    draws = rng.uniform(lo, up, size=(samples, 7))
+    ws = np.empty(samples)
+    for k, row in enumerate(draws):
         q[sl] = row
-        w = kinematics.manipulability(q, arm)
-        if w > best:
-            best, best_q = w, row
-    scale = np.linspace(1.0, 0.1, refine_steps)[:, None]         # annealed step size
-    for step in rng.normal(0.0, refine_step_rad, size=(refine_steps, 7)) * scale:
-        q[sl] = np.minimum(np.maximum(best_q + step, lo), up)
-        w = kinematics.manipulability(q, arm)
-        if w > best:
-            best, best_q = w, q[sl].copy()
+        ws[k] = kinematics.manipulability(q, arm)
+    best = float(ws.max())
+    if refine_steps == 0:
+        return best
+    scale = np.linspace(1.0, 0.1, refine_steps)[:, None]             # annealed step size
+    for start in np.argsort(ws)[::-1][:refine_starts]:
+        best_q, best_w = draws[start].copy(), float(ws[start])
+        for step in rng.normal(0.0, refine_step_rad, size=(refine_steps, 7)) * scale:
+            q[sl] = np.minimum(np.maximum(best_q + step, lo), up)
+            w = kinematics.manipulability(q, arm)
+            if w > best_w:
+                best_w, best_q = w, q[sl].copy()
+        best = max(best, best_w)
     return best
 
 
@@ -156,12 +174,23 @@ class ManipulabilityMonitor:
             given = c.w_max or {}
             self.w_max = {arm: float(given[arm]) for arm in ARMS}
         elif c.w_max_source == "sampled":
-            self.w_max = {arm: sample_max_manipulability(kinematics, arm, c.samples, c.seed + i,
-                                                         c.refine_steps, c.refine_step_rad)
-                          for i, arm in enumerate(ARMS)}
+            key = (kinematics.urdf.read_bytes(), tuple(sorted(kinematics.config.tcp_frames.items())),
+                   tuple(sorted(kinematics.config.urdf_joint_names.items())), c.samples, c.seed, c.refine_steps,
+                   c.refine_step_rad, c.refine_starts)
+            if key not in _SAMPLED_CACHE:                     # same robot, same settings: same maxima
+                _SAMPLED_CACHE[key] = {arm: sample_max_manipulability(kinematics, arm, c.samples, c.seed + i,
+                                                                      c.refine_steps, c.refine_step_rad,
+                                                                      c.refine_starts)
+                                       for i, arm in enumerate(ARMS)}
+            self.w_max = dict(_SAMPLED_CACHE[key])
         else:
-            ready = kinematics.ready_posture()
-            self.w_max = {arm: kinematics.manipulability(ready, arm) for arm in ARMS}
+            self.reset()
+
+    def reset(self) -> None:
+        """Start a new session: a ``"running"`` maximum goes back to ``w`` at the ready posture."""
+        if self.config.w_max_source == "running":
+            ready = self.kinematics.ready_posture()
+            self.w_max = {arm: self.kinematics.manipulability(ready, arm) for arm in ARMS}
 
     def update(self, q: np.ndarray) -> ManipulabilityReading:
         """Evaluate the alert at joint positions ``q`` (14,) [rad]; ``"running"`` also raises ``w_max``."""

@@ -1,4 +1,4 @@
-"""Geometry of the tactile sensing region: pixels <-> the pad (gripper) frame (paper eq. 7).
+"""Geometry of the tactile sensing region: pixels <-> the pad (gripper) frame (paper eq. 6).
 
 The pad frame is the "gripper frame, coincident with the sensor frame" of paper section
 IV-C: origin at the centre of the sensing region, ``x`` along image columns ``u``, ``y``
@@ -43,7 +43,7 @@ class TactilePad(ConfigModel):
 
     @property
     def p2m(self) -> float:
-        """Pixel-to-metre scale in [px/m] (paper eq. 7)."""
+        """Pixel-to-metre scale in [px/m] (paper eq. 6)."""
         return self.image_width_px / self.width_m
 
     @property
@@ -56,7 +56,7 @@ class TactilePad(ConfigModel):
         return self.model_copy(update={"image_width_px": width_px, "image_height_px": height_px})
 
     def pixel_to_pad(self, uv: np.ndarray) -> np.ndarray:
-        """Contact pixel(s) ``(..., 2)`` [px] -> pad-frame point(s) ``(..., 3)`` [m] (paper eq. 7).
+        """Contact pixel(s) ``(..., 2)`` [px] -> pad-frame point(s) ``(..., 3)`` [m] (paper eq. 6).
 
         ``p_gripper = ((u - u_c) / p2m, (v - v_c) / p2m, 0)``; NaN pixels give NaN points.
         """
@@ -67,7 +67,7 @@ class TactilePad(ConfigModel):
         return np.concatenate([xy, np.zeros(xy.shape[:-1] + (1,))], axis=-1)
 
     def pad_to_pixel(self, xyz: np.ndarray) -> np.ndarray:
-        """Pad-frame point(s) ``(..., 3)`` [m] -> pixel(s) ``(..., 2)`` [px] (the inverse of eq. 7, z dropped)."""
+        """Pad-frame point(s) ``(..., 3)`` [m] -> pixel(s) ``(..., 2)`` [px] (the inverse of eq. 6, z dropped)."""
         xyz = np.asarray(xyz, dtype=float)
         if xyz.shape[-1:] != (3,):
             raise InputError("xyz", "(..., 3) pad-frame points", describe_array(xyz))

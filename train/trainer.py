@@ -8,7 +8,8 @@ Per epoch: one pass of random chunk starts over the training episodes (ACT; seve
 per episode with ``data.samples_per_episode``), then validation on fixed starts of the
 held-out episodes. ``best`` is the checkpoint with the lowest validation loss (the
 paper's choice; the training loss when there is no validation split), ``last`` the most
-recent (with the optimiser state for ``resume``). TensorBoard gets every loss term
+recent (with the optimiser state for ``resume``); ``history.jsonl`` has one line per epoch
+(:class:`EpochRecord`), :mod:`.curves` plots it. TensorBoard gets every loss term
 (``train/…``, ``val/…``: total, center, kl, task, l1), the learning rates and throughput.
 """
 from __future__ import annotations
@@ -38,7 +39,8 @@ from vitac.train.model import ViTacACT
 from vitac.train.normalisation import NormalisationStats
 from vitac.train.resnet import load_pretrained
 
-__all__ = ["EpochRecord", "Trainer", "resolve_device", "resolve_precision"]
+__all__ = ["EpochRecord", "Trainer", "build_optimizer", "compute_loss", "optimiser_step", "resolve_device",
+           "resolve_precision"]
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +96,51 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
+
+
+def compute_loss(net: torch.nn.Module, batch: dict[str, torch.Tensor], config: TrainConfig, device: torch.device,
+                 amp_dtype: torch.dtype | None, train: bool) -> LossTerms:
+    """Loss terms of one batch (images scaled, jittered when ``train``, ImageNet-normalised)."""
+    augment = config.data.augment if train else None
+    images = {}
+    for cam in ("top", "tactile"):
+        jitter = augment if (augment is not None and cam in augment.cameras) else None
+        images[cam] = prepare_images(batch[cam], device, jitter, config.channels_last) \
+            if cam in config.policy.cameras else batch[cam].to(device)
+    state = batch["state"].to(device)
+    actions = batch["actions"].to(device)
+    pad = batch["action_is_pad"].to(device)
+    with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
+        prediction = net(state, images["top"], images["tactile"], actions=actions, action_is_pad=pad)
+    return policy_loss(prediction, actions, pad, batch["centre_weight"].to(device), batch["completion"].to(device),
+                       config.loss)
+
+
+def optimiser_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler, batch: dict[str, torch.Tensor],
+                   config: TrainConfig, device: torch.device, amp_dtype: torch.dtype | None) -> LossTerms:
+    """Forward, backward, gradient-norm clip, AdamW and scheduler step on one batch."""
+    net.train()
+    terms = compute_loss(net, batch, config, device, amp_dtype, train=True)
+    optimizer.zero_grad(set_to_none=True)
+    terms.total.backward()
+    if config.optim.grad_clip_norm > 0:
+        torch.nn.utils.clip_grad_norm_(net.parameters(), config.optim.grad_clip_norm)
+    optimizer.step()
+    if scheduler is not None:
+        scheduler.step()
+    return terms
+
+
+def build_optimizer(model: ViTacACT, config: TrainConfig):  # noqa: ANN201 - (AdamW, LambdaLR)
+    """AdamW with the backbone group at ``lr_backbone`` and a linear warm-up schedule."""
+    o = config.optim
+    groups = [{"params": model.head_parameters(), "lr": o.lr, "name": "head"}]
+    if model.backbone_parameters():
+        groups.append({"params": model.backbone_parameters(), "lr": o.lr_backbone, "name": "backbone"})
+    optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
+    warm = o.warmup_steps
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / warm) if warm > 0 else 1.0)
+    return optimizer, scheduler
 
 
 class Trainer:
@@ -170,14 +217,7 @@ class Trainer:
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
-        o = config.optim
-        groups = [{"params": self.model.head_parameters(), "lr": o.lr, "name": "head"}]
-        if self.model.backbone_parameters():
-            groups.append({"params": self.model.backbone_parameters(), "lr": o.lr_backbone, "name": "backbone"})
-        self.optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
-        warm = o.warmup_steps
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda s: min(1.0, (s + 1) / warm) if warm > 0 else 1.0)
+        self.optimizer, self.scheduler = build_optimizer(self.model, config)
         if training_state is not None:
             self.optimizer.load_state_dict(training_state["optimizer"])
             self.scheduler.load_state_dict(training_state["scheduler"])
@@ -230,31 +270,12 @@ class Trainer:
 
     # -- one batch ---------------------------------------------------------------------------
     def _forward(self, batch: dict[str, torch.Tensor], train: bool) -> LossTerms:
-        dev, cfg = self.device, self.config
-        augment = cfg.data.augment if train else None
-        images = {}
-        for cam in ("top", "tactile"):
-            jitter = augment if (augment is not None and cam in augment.cameras) else None
-            images[cam] = prepare_images(batch[cam], dev, jitter, cfg.channels_last) \
-                if cam in cfg.policy.cameras else batch[cam].to(dev)
-        state = batch["state"].to(dev)
-        actions = batch["actions"].to(dev)
-        pad = batch["action_is_pad"].to(dev)
-        with torch.autocast(dev.type, dtype=self.amp_dtype or torch.float32, enabled=self.amp_dtype is not None):
-            prediction = self.net(state, images["top"], images["tactile"], actions=actions, action_is_pad=pad)
-        return policy_loss(prediction, actions, pad, batch["centre_weight"].to(dev), batch["completion"].to(dev),
-                           cfg.loss)
+        return compute_loss(self.net, batch, self.config, self.device, self.amp_dtype, train)
 
     def train_step(self, batch: dict[str, torch.Tensor]) -> LossTerms:
         """One optimiser step on ``batch``; returns its loss terms."""
-        self.net.train()
-        terms = self._forward(batch, train=True)
-        self.optimizer.zero_grad(set_to_none=True)
-        terms.total.backward()
-        if self.config.optim.grad_clip_norm > 0:
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.optim.grad_clip_norm)
-        self.optimizer.step()
-        self.scheduler.step()
+        terms = optimiser_step(self.net, self.optimizer, self.scheduler, batch, self.config, self.device,
+                               self.amp_dtype)
         self.step += 1
         return terms
 
@@ -290,6 +311,8 @@ class Trainer:
     def _log(self, record: EpochRecord) -> None:
         if self.writer is None:
             return
+        with open(self.out / "history.jsonl", "a") as f:
+            f.write(json.dumps(dataclasses.asdict(record)) + "\n")
         for split, terms in (("train", record.train), ("val", record.val)):
             for k, v in terms.items():
                 self.writer.add_scalar(f"{split}/{k}", v, record.epoch)
@@ -345,7 +368,28 @@ class Trainer:
                 bar.close()
             if self.writer is not None:
                 self.writer.flush()
+        if self.dist.enabled:
+            self.check_replicas()
         return self.history
+
+    def check_replicas(self) -> float:
+        """Verify every DDP rank holds the same weights (a desync would make checkpoints lie).
+
+        Returns the weight checksum (sum of all parameters, float64).
+
+        Raises:
+            RuntimeError: the ranks' checksums differ.
+        """
+        with torch.no_grad():
+            checksum = float(sum(p.double().sum() for p in self.model.parameters()))
+        total, total_sq = self.dist.sum([checksum, checksum * checksum])
+        n = self.dist.world_size
+        spread = max(total_sq / n - (total / n) ** 2, 0.0) ** 0.5
+        if spread > 1e-6 * max(1.0, abs(checksum)):
+            raise RuntimeError(f"DDP replicas diverged: rank {self.dist.rank} checksum {checksum}, "
+                               f"spread over ranks {spread}")
+        log.info("rank %d/%d: DDP replicas in sync (weight checksum %.9g)", self.dist.rank, n, checksum)
+        return checksum
 
     def close(self) -> None:
         """Close TensorBoard and leave the process group."""

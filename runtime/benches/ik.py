@@ -8,9 +8,12 @@ previous solution. Cold: both arms solved from the ready posture to random point
 targets in front of the robot (position box and +-0.3 rad tilt as the tests). Also timed:
 forward kinematics of both TCPs and one arm's manipulability.
 
-The baseline is pink + daqp (an established QP-based IK) on the same two-frame YuMi problem,
+Baselines: pink + daqp (an established QP-based IK) on the same two-frame YuMi problem,
 0.39 ms median, as stated in issue 2 (measured on this machine, not re-run here: pink is
-not a dependency).
+not a dependency); and, measured in this run on the same warm trajectory, the damped
+least-squares loop of Pinocchio's own IK example (``doc/b-examples/i-inverse-kinematics``:
+fixed damping 1e-12, step 0.1 of the LM direction, integrated with ``pin.integrate``) with
+our tolerances and no joint limits, solving the two arms' reduced models in turn.
 """
 from __future__ import annotations
 
@@ -42,7 +45,8 @@ def tracing_trajectory(kin: YumiKinematics, n: int, seed: int = 0) -> list[dict[
     out, direction = [], -1.0
     for _ in range(n):
         step = rng.uniform(0.001, 0.013)
-        right = right + step * np.array([rng.normal(0, 0.15), direction, rng.normal(0, 0.15)]) / np.sqrt(1 + 2 * 0.15 ** 2)
+        heading = np.array([rng.normal(0, 0.15), direction, rng.normal(0, 0.15)])
+        right = right + step * heading / np.linalg.norm(heading)
         right[0] = np.clip(right[0], 0.38, 0.47)
         right[2] = np.clip(right[2], 0.15, 0.25)
         if right[1] < -0.40 or right[1] > 0.0:                # turn round at the ends of the corridor
@@ -59,6 +63,31 @@ def _cold_targets(n: int, seed: int) -> list[dict[str, np.ndarray]]:
                            rng.uniform(-0.3, 0.3, 3)),
              "right": _pose(np.array([rng.uniform(0.35, 0.5), rng.uniform(-0.35, 0.0), rng.uniform(0.1, 0.3)]),
                             rng.uniform(-0.3, 0.3, 3))} for _ in range(n)]
+
+
+def _pinocchio_example_ik(kin: YumiKinematics, targets: dict[str, np.ndarray], q: np.ndarray,
+                          max_iterations: int = 1000) -> tuple[np.ndarray, int]:
+    """Pinocchio's documented IK loop (baseline), one arm after the other; returns (q, iterations)."""
+    q = q.copy()
+    total = 0
+    for arm, t in targets.items():
+        m = kin.arm_chain(arm)
+        target = pin.SE3(t[:3, :3].copy(), t[:3, 3].copy())
+        qa = q[m.index]
+        for i in range(max_iterations):
+            pin.forwardKinematics(m.model, m.data, qa)
+            t_err = pin.updateFramePlacement(m.model, m.data, m.frame_id).actInv(target)
+            err = pin.log6(t_err).vector
+            if np.linalg.norm(err[:3]) < kin.config.position_tolerance_m and \
+                    np.linalg.norm(err[3:]) < kin.config.rotation_tolerance_rad:
+                break
+            j = pin.computeFrameJacobian(m.model, m.data, qa, m.frame_id, pin.LOCAL)
+            j = -pin.Jlog6(t_err.inverse()) @ j
+            v = -j.T @ np.linalg.solve(j @ j.T + 1e-12 * np.eye(6), err)
+            qa = pin.integrate(m.model, qa, v * 0.1)
+        total = max(total, i)
+        q[m.index] = qa
+    return q, total
 
 
 def run(options: BenchOptions) -> BenchReport:
@@ -92,6 +121,29 @@ def run(options: BenchOptions) -> BenchReport:
     report.results.append(figure("dual_arm_warm_position_error_p99", float(np.percentile(pos_err, 99)) * 1e3, "mm"))
     report.results.append(figure("warm_vs_pink_daqp", warm["median"] / PINK_DAQP_MEDIAN_MS, "x",
                                  note="our median / pink+daqp median (< 1 is faster)"))
+
+    n_base = max(n_warm // 5, 10)
+    q = kin.ready_posture()
+    for t in warm_targets[:200]:
+        q = kin.solve_ik({"right": t["right"]}, q).q
+    single_times = []
+    for t in warm_targets[200:]:
+        t0 = time.perf_counter()
+        q = kin.solve_ik({"right": t["right"]}, q).q
+        single_times.append((time.perf_counter() - t0) * 1e3)
+    q = kin.ready_posture()
+    for t in warm_targets[:200]:
+        q = kin.solve_ik(t, q).q
+    times = []
+    for t in warm_targets[200:200 + n_base]:
+        t0 = time.perf_counter()
+        q, _ = _pinocchio_example_ik(kin, t, q)
+        times.append((time.perf_counter() - t0) * 1e3)
+    report.results.append(summarise("right_arm_warm_solve", single_times, "ms"))
+    base = summarise("pinocchio_example_dual_arm_warm_solve", times, "ms", source="measured in this run")
+    report.baselines.append(base)
+    report.results.append(figure("warm_vs_pinocchio_example", warm["median"] / base["median"], "x",
+                                 note="our median / Pinocchio example loop median"))
 
     ready = kin.ready_posture()
     times, iters, ok = [], [], 0

@@ -1,8 +1,9 @@
 """``vitac episode info|show|recover``: inspect, picture and finalise episode files.
 
-- ``vitac episode info FILE [--json]``: schema, meta, length, duration, per-camera image size,
+- ``vitac episode info FILE [--json] [--verify]``: schema, meta, length, duration, per-camera image size,
   codec and stored bytes per frame, labels and completion range, outcome, events, sim and
-  prediction keys. ``--json`` prints one JSON document on stdout and nothing else.
+  prediction keys; ``--verify`` decodes every image. ``--json`` prints one JSON document on
+  stdout and nothing else.
 - ``vitac episode show FILE --out sheet.png [--frames N]``: a contact sheet
   (:mod:`vitac.runtime.contact_sheet`), written atomically.
 - ``vitac episode recover FILE.partial [--out FILE]``: finalise a file a crash left behind
@@ -20,24 +21,25 @@ import numpy as np
 
 from vitac.runtime.episode import Episode, recover
 
-__all__ = ["add_arguments", "run", "episode_summary"]
+__all__ = ["add_arguments", "run", "episode_summary", "verify_images", "json_safe"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Sub-commands ``info``, ``show``, ``recover``."""
     sub = parser.add_subparsers(dest="action", required=True)
     info = sub.add_parser("info", help="print a summary of an episode file")
-    info.add_argument("file", type=Path)
+    info.add_argument("file", type=Path, help="episode file (.hdf5)")
     info.add_argument("--json", action="store_true", help="one JSON document on stdout")
     info.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
+    info.add_argument("--verify", action="store_true", help="decode every image (exit 1 on a corrupt frame)")
     show = sub.add_parser("show", help="write a contact sheet of frames with the contact drawn")
-    show.add_argument("file", type=Path)
+    show.add_argument("file", type=Path, help="episode file (.hdf5)")
     show.add_argument("--out", type=Path, required=True, help="image file to write (.png)")
     show.add_argument("--frames", type=int, default=8, help="number of evenly spaced frames (default 8)")
     show.add_argument("--tile-height", type=int, default=240, help="image height in each tile [px]")
     show.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
     rec = sub.add_parser("recover", help="finalise a .partial file left by a crash")
-    rec.add_argument("file", type=Path)
+    rec.add_argument("file", type=Path, help="the .partial file")
     rec.add_argument("--out", type=Path, default=None, help="final name (default: FILE without .partial)")
 
 
@@ -74,9 +76,28 @@ def episode_summary(ep: Episode) -> dict[str, Any]:
         "cameras": cameras, "labels": labels, "outcome": ep.outcome,
         "events": {"count": len(ep.events), "kinds": dict(kinds)},
         "sim_keys": sorted(ep.sim), "prediction_keys": sorted(ep.predictions),
-        "raw_actions": [k for k, v in (("cartesian", ep.action_cartesian), ("joint", ep.action_joint)) if v is not None],
+        "raw_actions": [k for k, v in (("cartesian", ep.action_cartesian), ("joint", ep.action_joint))
+                        if v is not None],
         "file_bytes": ep.path.stat().st_size,
     }
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by None, so ``json.dumps`` writes strict JSON."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def verify_images(ep: Episode, camera: str) -> int:
+    """Decode every frame of ``camera``; returns the count. EpisodeError names the first bad frame."""
+    for i in range(len(ep)):
+        ep.image(camera, i)
+    return len(ep)
 
 
 def _kb(x: float) -> str:
@@ -108,6 +129,8 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"  sim          {', '.join(s['sim_keys']) or '-'}")
     print(f"  predictions  {', '.join(s['prediction_keys']) or '-'}")
     print(f"  raw actions  {', '.join(s['raw_actions']) or '-'}")
+    if "verified_frames" in s:
+        print(f"  verified     every image decodes ({', '.join(f'{c}: {n}' for c, n in s['verified_frames'].items())})")
     if m["notes"]:
         print(f"  notes        {m['notes']}")
     print(f"  file         {s['file_bytes'] / 1e6:.2f} MB")
@@ -122,8 +145,10 @@ def run(args: argparse.Namespace) -> int:
     with Episode.open(args.file, allow_partial=args.partial) as ep:
         if args.action == "info":
             summary = episode_summary(ep)
+            if args.verify:
+                summary["verified_frames"] = {cam: verify_images(ep, cam) for cam in ep.cameras}
             if args.json:
-                print(json.dumps(summary, indent=2))
+                print(json.dumps(json_safe(summary), indent=2, allow_nan=False))
             else:
                 _print_summary(summary)
             return 0

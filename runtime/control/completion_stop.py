@@ -2,7 +2,7 @@
 
 The policy predicts a completion index ``Î_{t:t+k}`` with every chunk; the value for the
 step being executed is ``Î_t``. The trace is complete when ``Î_t >= threshold`` for
-``steps`` consecutive policy steps (defaults 0.95 for 3 steps, see
+``steps`` consecutive policy steps (defaults 0.985 for 3 steps, see
 :mod:`vitac.runtime.control.config` for how they were chosen). A non-finite value never
 counts and resets the run of high steps.
 """
@@ -23,7 +23,7 @@ class CompletionStop:
         steps: consecutive policy steps needed (>= 1).
     """
 
-    def __init__(self, threshold: float = 0.95, steps: int = 3):
+    def __init__(self, threshold: float = 0.985, steps: int = 3):
         if not (0.0 < threshold <= 1.0):
             raise ConfigError("completion_threshold", threshold, "expected a value in (0, 1]")
         if int(steps) < 1:

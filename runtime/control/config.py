@@ -5,12 +5,18 @@ default; ``vitac trace --config FILE`` loads one from YAML (:func:`vitac.runtime
 
 Defaults and how they were chosen:
 
-- ``completion_threshold = 0.95`` for ``completion_steps = 3`` consecutive policy steps:
-  the paper counts a trace as successful anywhere in the final 5 % of the length
-  (section IV-D), so 0.95 is the earliest completion that is already a success; three
-  steps (0.1 s at 30 Hz) reject a single-step spike of the completion head without
-  delaying the stop by more than ~4 cm of travel at 0.4 m/s. The simulator tests
-  (tests/runtime/control/test_control_loop_sim.py) exercise this rule end to end.
+- ``completion_threshold = 0.985`` for ``completion_steps = 3`` consecutive policy steps.
+  The completion label is normalised to the demonstration's *own* end, ``I = ||p_t - p_0||
+  / ||p_T - p_0||`` (paper eq. 9), and a demonstration ends where the teleoperator stopped,
+  inside the final 5 % that counts as success (section IV-D); the simulator's expert stops
+  with 1.2-3.5 % of the length left. ``Î = θ`` therefore means about ``θ * 0.965..0.988``
+  of the length: θ = 0.95 would stop every trace short (early stopping), θ >= 0.95 / 0.965
+  = 0.985 lands inside the final 5 % for every demonstrated stop point. Three steps (0.1 s
+  at 30 Hz) reject a one-step spike of the completion head and cost under 1 cm at the
+  demonstrations' 40-90 mm/s. A model whose completion plateaus below the threshold still
+  stops by imitating the demonstrations' hold and the maximum duration. Per-trace override:
+  ``TraceParams.completion_threshold``. The simulator tests
+  (tests/runtime/control/test_control_loop.py) exercise the rule end to end.
 - ``max_tcp_speed = 0.4`` m/s: the paper's follower limit (section V-A, "EE velocity
   limited to 400 mm/s"). The rotation limit (1.5 rad/s) is ours: fast enough for every
   re-orientation the tactile servo needs, slow enough that a wild quaternion cannot whip
@@ -94,7 +100,7 @@ class ControllerConfig(ConfigModel):
     ensembling_coefficient: float = Field(0.01, ge=0.0)
     latency_margin_steps: int = Field(1, ge=0)
     latency_prior_s: float | None = Field(None, ge=0.0)
-    completion_threshold: float = Field(0.95, gt=0.0, le=1.0)
+    completion_threshold: float = Field(0.985, gt=0.0, le=1.0)
     completion_steps: int = Field(3, ge=1)
     max_duration_s: float = Field(60.0, gt=0.0)
     max_tcp_speed: float = Field(0.4, gt=0.0, le=1.5)

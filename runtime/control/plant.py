@@ -78,37 +78,43 @@ class SimPlant(Plant):
         object: object preset name (``cable``).
         seed: seed of the first scene.
         sim_config: a :class:`~vitac.runtime.sim.sim_config.SimConfig` (None = defaults).
+        kinematics: the YuMi kinematics to share with the controller (None = build one).
     """
 
     sim = True
 
-    def __init__(self, object: str = "cable", seed: int = 0, sim_config: Any = None):
+    def __init__(self, object: str = "cable", seed: int = 0, sim_config: Any = None, kinematics: Any = None):
         super().__init__()
         from vitac.runtime.sim.objects import get_preset
 
-        get_preset(object)  # SimError on an unknown name, before anything is built
-        self.object_name = object
+        self.object_name = get_preset(object).name  # SimError on an unknown name, before anything is built
         self.object_kind = get_preset(object).kind
-        self.sim_config = sim_config
+        self.sim_config, self.kinematics = sim_config, kinematics
         self.env = None
+        self.seed = int(seed)
         self.begin(seed)
 
     def begin(self, seed: int, object_label: str | None = None) -> None:
+        """A fresh scene for ``seed``; ``object_label`` selects another preset when it names one."""
+        from vitac.runtime.errors import SimError
         from vitac.runtime.sim.env import SimEnvironment
         from vitac.runtime.sim.objects import get_preset
 
         name = self.object_name
         if object_label:
             try:
-                get_preset(object_label)
-                name = object_label
-            except Exception:  # a free-form label that is not a preset: keep the configured object
+                name = get_preset(object_label).name
+            except SimError:  # a free-form label, not a preset: keep the configured object
                 name = self.object_name
         with self.lock:
-            self.env = SimEnvironment(name, seed=seed, config=self.sim_config)
+            if self.env is None or name != self.env.preset.name:
+                self.env = SimEnvironment(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
+                self.kinematics = self.env.kinematics
+            else:
+                self.env.reset(seed)
             self.robot = self.env.robot
             self.object_name, self.object_kind = name, get_preset(name).kind
-            self.seed = seed
+            self.seed = int(seed)
 
     def now(self) -> float:
         return float(self.env.time_s)
@@ -126,8 +132,7 @@ class SimPlant(Plant):
             return self.env.truth()
 
     def tactile_reference(self) -> Any:
-        world = getattr(self.env, "world", None)
-        return None if world is None else world.tactile_reference()
+        return self.env.tactile_reference()
 
 
 class HardwarePlant(Plant):

@@ -35,12 +35,15 @@ class ManipulabilityVerdict:
         ratio: arm -> ``w / w_max``.
         warning: arms below ``lambda_w * w_max`` now.
         new_warning: arms that crossed below it at this step (edge, for the event stream).
+        fault: the ``low_manipulability`` fault when an arm is below the floor, else None
+            (the caller publishes the warnings first, then raises it).
     """
 
     w: dict[str, float]
     ratio: dict[str, float]
     warning: tuple[str, ...]
     new_warning: tuple[str, ...]
+    fault: Fault | None = None
 
 
 class SafetyMonitor:
@@ -104,7 +107,7 @@ class SafetyMonitor:
                                         time_s, {"frames": self.contact_missing}))
 
     def check_manipulability(self, q: np.ndarray, time_s: float) -> ManipulabilityVerdict | None:
-        """Warning below ``lambda_w * w_max``, fault below the floor (paper eq. 1)."""
+        """Warning below ``lambda_w * w_max``, fault below the floor (paper eq. 1); never raises."""
         if self.manipulability is None:
             return None
         reading = self.manipulability.update(np.asarray(q, float))
@@ -113,13 +116,13 @@ class SafetyMonitor:
         new = tuple(a for a in warning if a not in self._warned)
         self._warned = set(warning)
         low = [a for a in ARMS if reading.ratio[a] < floor]
+        fault = None
         if low:
             a = low[0]
-            raise ControllerFault(Fault(
-                FaultKind.LOW_MANIPULABILITY, f"{a} arm manipulability {reading.w[a]:.3g} is "
-                f"{reading.ratio[a]:.3f} of w_max {reading.w_max[a]:.3g}, below the floor {floor}", time_s,
-                {"arm": a, "w": reading.w[a], "ratio": reading.ratio[a]}))
-        return ManipulabilityVerdict(dict(reading.w), dict(reading.ratio), warning, new)
+            fault = Fault(FaultKind.LOW_MANIPULABILITY, f"{a} arm manipulability {reading.w[a]:.3g} is "
+                          f"{reading.ratio[a]:.3f} of w_max {reading.w_max[a]:.3g}, below the floor {floor}", time_s,
+                          {"arm": a, "w": reading.w[a], "ratio": reading.ratio[a]})
+        return ManipulabilityVerdict(dict(reading.w), dict(reading.ratio), warning, new, fault)
 
 
 class DeadlineMonitor:

@@ -5,25 +5,30 @@ teleoperation (section IV-A), at the policy rate (30 Hz) the expert:
 
 1. extracts the contact from the *rendered* tactile image with the project's
    :class:`~vitac.runtime.contact.ContactExtractor` (pixels only, never the simulator's
-   offset) and converts it to the pad frame with the paper's eq. 7;
+   offset) and converts it to the pad frame with the paper's eq. 6;
 2. uses the contact seen ``reaction_delay`` frames ago (a human's reaction time);
 3. moves the right TCP away from the fixed point ``p_0`` along the object's direction as
-   the tactile ellipse shows it (major axis, paper section IV-C), at a speed with slow random
-   modulation between ``speed_min_mps`` and ``speed_max_mps`` (never above
-   :data:`MAX_TCP_SPEED_MPS` = 0.4 m/s, the paper's limit);
-4. corrects the contact offset across the object (pad ``v`` = the TCP's z axis, towards the
-   finger opening) with a PD law, ``v_lat = k_p e_v + k_d de_v/dt``, and the object's tilt in
-   the pad with a yaw rate about the pad normal, ``omega = k_yaw theta``; both saturated;
+   the tactile ellipse shows it (its major axis, paper section IV-C), at the episode's mean
+   speed (drawn from ``speed_mps``, 40-90 mm/s) with slow random modulation of
+   ``± speed_modulation``; the commanded speed never exceeds :data:`MAX_TCP_SPEED_MPS`
+   = 0.4 m/s, the paper's limit (section IV-A);
+4. corrects the contact offset across the object (pad ``v``, towards the finger opening)
+   with a PD law outside a dead band, ``v_lat = k_p dz(e_v) + k_d de_v/dt``, and the
+   object's tilt in the pad with a yaw rate about the pad normal,
+   ``omega = k_yaw dz(theta)`` (``dz`` the dead-zone function); both saturated;
 5. adds human-like lateral noise (an Ornstein-Uhlenbeck velocity across the object, and a
-   small yaw jitter), so demonstrations are good but not ideal: the situation the paper's
-   centre loss (eq. 4-5) is meant for;
+   small yaw jitter). Gains, dead band, noise level, delays and speed are drawn per episode
+   (an operator's "skill" of the day), so demonstrations are good but not ideal — offsets of
+   a few mm that are corrected late: the situation the paper's centre loss (eqs. 4-5) is
+   meant for;
 6. stops at the end like a teleoperator who watches the top view: it reads the simulator's
-   ground truth of the remaining length (the "human's eyes"), delayed by ``stop_delay``
-   frames and anticipating its own delay, and stops at a randomised margin inside the final
-   5 % of the length. Only this stopping decision uses ground truth; centring and the tracing
-   direction use only the rendered tactile image.
+   ground truth of the contact's arc position (the "human's eyes"), delayed by
+   ``stop_delay`` frames and anticipating its own delay at the current speed, and stops at a
+   randomised margin inside the final 5 % of the length (paper IV-D's success region). Only
+   this stopping decision, and the completion estimate it reports, use ground truth;
+   centring and the tracing direction use only the rendered tactile image.
 
-The left arm (holding ``p_0``) is held still and the grippers keep their openings.
+The left arm (holding ``p_0``) is held still and the grippers keep their commanded openings.
 
 :class:`TactileServoExpert` is the controller; :class:`ExpertPolicy` puts it behind the
 :class:`~vitac.runtime.policy_base.Policy` interface (a chunk extrapolated from the current
@@ -67,15 +72,19 @@ class ExpertConfig(ConfigModel):
 
     Attributes:
         fps: control rate [Hz] (the episode rate, 30).
-        speed_min_mps, speed_max_mps: range of the tracing speed [m/s] (human: 40-90 mm/s).
-        speed_period_s: time scale of the slow random speed modulation [s].
+        speed_mps: (min, max) range of the episode's mean tracing speed [m/s] (human: 40-90 mm/s).
+        speed_modulation: relative amplitude of the slow random speed modulation [-].
+        speed_period_s: time scale of the speed modulation [s].
         ramp_s: time to accelerate from rest at the start [s].
-        centre_gain_per_s: ``k_p`` of the offset correction [1/s].
+        centre_gain_per_s: (min, max) range of ``k_p`` of the offset correction [1/s].
         centre_damping_s: ``k_d`` of the offset correction [s].
+        centre_deadband_m: (min, max) range of the offset a human does not bother to correct [m].
         max_lateral_speed_mps: saturation of the correction speed [m/s].
-        yaw_gain_per_s: ``k_yaw`` of the tilt correction [1/s].
+        yaw_gain_per_s: (min, max) range of ``k_yaw`` of the tilt correction [1/s].
+        yaw_deadband_rad: tilt left uncorrected [rad].
         max_yaw_rate_rad_s: saturation of the yaw rate [rad/s].
-        lateral_noise_mps: stationary std of the OU lateral noise velocity [m/s].
+        lateral_noise_mps: (min, max) range of the stationary std of the OU lateral noise
+            velocity [m/s].
         lateral_noise_tau_s: correlation time of the lateral noise [s].
         yaw_noise_rad_s: std of the yaw-rate jitter [rad/s].
         reaction_delay_s: (min, max) reaction delay of the tactile servo [s].
@@ -88,19 +97,21 @@ class ExpertConfig(ConfigModel):
     """
 
     fps: float = Field(30.0, gt=0)
-    speed_min_mps: float = Field(0.04, gt=0)
-    speed_max_mps: float = Field(0.09, gt=0)
+    speed_mps: tuple[float, float] = (0.04, 0.09)
+    speed_modulation: float = Field(0.3, ge=0, lt=1)
     speed_period_s: float = Field(2.5, gt=0)
     ramp_s: float = Field(0.4, ge=0)
-    centre_gain_per_s: float = Field(4.0, ge=0)
+    centre_gain_per_s: tuple[float, float] = (2.0, 4.0)
     centre_damping_s: float = Field(0.05, ge=0)
+    centre_deadband_m: tuple[float, float] = (0.0005, 0.002)
     max_lateral_speed_mps: float = Field(0.03, gt=0)
-    yaw_gain_per_s: float = Field(2.0, ge=0)
+    yaw_gain_per_s: tuple[float, float] = (1.0, 2.0)
+    yaw_deadband_rad: float = Field(0.01, ge=0)
     max_yaw_rate_rad_s: float = Field(0.8, gt=0)
-    lateral_noise_mps: float = Field(0.003, ge=0)
-    lateral_noise_tau_s: float = Field(0.4, gt=0)
+    lateral_noise_mps: tuple[float, float] = (0.002, 0.006)
+    lateral_noise_tau_s: float = Field(0.6, gt=0)
     yaw_noise_rad_s: float = Field(0.03, ge=0)
-    reaction_delay_s: tuple[float, float] = (0.05, 0.15)
+    reaction_delay_s: tuple[float, float] = (0.10, 0.25)
     stop_delay_s: tuple[float, float] = (0.1, 0.3)
     stop_margin_fraction: tuple[float, float] = (0.012, 0.035)
     final_fraction: float = Field(0.05, gt=0, lt=1)
@@ -109,11 +120,11 @@ class ExpertConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _ranges(self) -> "ExpertConfig":
-        if self.speed_min_mps > self.speed_max_mps:
-            raise ValueError(f"speed_min_mps {self.speed_min_mps} > speed_max_mps {self.speed_max_mps}")
-        if self.speed_max_mps > MAX_TCP_SPEED_MPS:
-            raise ValueError(f"speed_max_mps {self.speed_max_mps} exceeds the {MAX_TCP_SPEED_MPS} m/s limit")
-        for name in ("reaction_delay_s", "stop_delay_s", "stop_margin_fraction"):
+        if self.speed_mps[1] * (1 + self.speed_modulation) > MAX_TCP_SPEED_MPS:
+            raise ValueError(f"speed_mps {self.speed_mps} with modulation {self.speed_modulation} exceeds the "
+                             f"{MAX_TCP_SPEED_MPS} m/s limit")
+        for name in ("speed_mps", "centre_gain_per_s", "centre_deadband_m", "yaw_gain_per_s", "lateral_noise_mps",
+                     "reaction_delay_s", "stop_delay_s", "stop_margin_fraction"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"{name} must be a range 0 <= min <= max, got {(lo, hi)}")
@@ -152,7 +163,7 @@ class TactileServoExpert:
     """The scripted tactile-servo teleoperator (module docstring for the control law).
 
     Args:
-        pad: the tactile pad imaged by the tactile camera (for eq. 7).
+        pad: the tactile pad imaged by the tactile camera (for eq. 6).
         transform_pad_to_tcp: (4, 4) pose of the right pad in the right TCP frame.
         config: :class:`ExpertConfig`.
         extractor: contact extractor (default: the project's with its default config).
@@ -191,7 +202,12 @@ class TactileServoExpert:
         self.reaction_frames = int(round(self.rng.uniform(*c.reaction_delay_s) * c.fps))
         self.stop_frames = int(round(self.rng.uniform(*c.stop_delay_s) * c.fps))
         self.stop_margin_m = float(self.rng.uniform(*c.stop_margin_fraction)) * self.length_m
-        # slow speed modulation: two random sinusoids mapped into [speed_min, speed_max]
+        self.mean_speed = float(self.rng.uniform(*c.speed_mps))
+        self.centre_gain = float(self.rng.uniform(*c.centre_gain_per_s))
+        self.centre_deadband = float(self.rng.uniform(*c.centre_deadband_m))
+        self.yaw_gain = float(self.rng.uniform(*c.yaw_gain_per_s))
+        self.lateral_noise = float(self.rng.uniform(*c.lateral_noise_mps))
+        # slow speed modulation: two random sinusoids, m(t) in [-1, 1]
         self._speed_freqs = self.rng.uniform(0.5, 1.5, 2) / c.speed_period_s
         self._speed_phases = self.rng.uniform(0.0, 2 * math.pi, 2)
         self._contacts: collections.deque = collections.deque(maxlen=self.reaction_frames + 1)
@@ -208,28 +224,31 @@ class TactileServoExpert:
     def parameters(self) -> dict:
         """The episode's sampled imperfection and the config (JSON-friendly, for the episode meta)."""
         return {"config": self.config.model_dump(mode="json"), "reaction_frames": self.reaction_frames,
-                "stop_frames": self.stop_frames, "stop_margin_m": self.stop_margin_m}
+                "stop_frames": self.stop_frames, "stop_margin_m": self.stop_margin_m,
+                "mean_speed_mps": self.mean_speed, "centre_gain_per_s": self.centre_gain,
+                "centre_deadband_m": self.centre_deadband, "yaw_gain_per_s": self.yaw_gain,
+                "lateral_noise_mps": self.lateral_noise}
 
     # ------------------------------------------------------------------ control law
     def _speed_profile(self, t: float) -> float:
         c = self.config
-        s = 0.5 + 0.25 * sum(math.sin(2 * math.pi * f * t + ph) for f, ph in zip(self._speed_freqs,
-                                                                                   self._speed_phases))
-        speed = c.speed_min_mps + (c.speed_max_mps - c.speed_min_mps) * min(max(s, 0.0), 1.0)
+        m = 0.5 * sum(math.sin(2 * math.pi * f * t + ph) for f, ph in zip(self._speed_freqs, self._speed_phases))
+        speed = self.mean_speed * (1.0 + c.speed_modulation * m)
         if c.ramp_s > 0:
             speed *= min(1.0, t / c.ramp_s)
         return speed
 
-    def _contact_in_pad(self, contact: Contact) -> tuple[float, float]:
-        """(offset across the object [m], tilt [rad]) of a contact in the pad frame (eq. 7)."""
-        xyz = self.pad.pixel_to_pad(np.array([contact.u, contact.v]))
+    def _contact_in_pad(self, contact: Contact, pad: TactilePad) -> tuple[float, float]:
+        """(offset across the object [m], tilt [rad]) of a contact in the pad frame (eq. 6)."""
+        xyz = pad.pixel_to_pad(np.array([contact.u, contact.v]))
         return float(xyz[1]), float(contact.angle_rad)
 
     def step(self, tactile: np.ndarray, arc_true_m: float) -> ExpertCommand:
         """One 30 Hz decision from this frame's rendered tactile image.
 
         Args:
-            tactile: RGB uint8 (H, W, 3) tactile image (the pad's resolution).
+            tactile: RGB uint8 (H, W, 3) tactile image covering the sensing region (any
+                resolution: the pad is rescaled to it, its metric extent kept).
             arc_true_m: ground-truth arc position of the contact from ``p_0`` [m] — the
                 "human's eyes" on the top view; used only to decide when to stop.
 
@@ -242,9 +261,11 @@ class TactileServoExpert:
         t = self.frame * dt
         self.frame += 1
         contact = self.extractor.extract(tactile)
-        self._contacts.append(contact)
+        h, w = np.shape(tactile)[:2]
+        pad = self.pad if (w, h) == (self.pad.image_width_px, self.pad.image_height_px) else self.pad.resized(w, h)
+        self._contacts.append(None if contact is None else (contact, pad))
         self._eyes.append(float(arc_true_m))
-        seen = self._contacts[0]                    # the contact from reaction_frames ago
+        seen = self._contacts[0]                    # (contact, pad) from reaction_frames ago
         arc_seen = self._eyes[0]                    # the end as seen stop_frames ago
         right = self.targets["right"]
         r_tcp = right[:3, :3]
@@ -265,19 +286,21 @@ class TactileServoExpert:
                 lateral = 0.0
                 self._prev_offset = None
             else:
-                offset, tilt = self._contact_in_pad(seen)
+                offset, tilt = self._contact_in_pad(*seen)
                 direction = math.cos(tilt) * u_axis + math.sin(tilt) * v_axis
                 d_offset = 0.0 if self._prev_offset is None else (offset - self._prev_offset) / dt
                 self._prev_offset = offset
-                lateral = c.centre_gain_per_s * offset + c.centre_damping_s * d_offset
+                error = math.copysign(max(abs(offset) - self.centre_deadband, 0.0), offset)
+                lateral = self.centre_gain * error + c.centre_damping_s * d_offset
                 lateral = float(np.clip(lateral, -c.max_lateral_speed_mps, c.max_lateral_speed_mps))
-                yaw_rate = float(np.clip(c.yaw_gain_per_s * tilt, -c.max_yaw_rate_rad_s, c.max_yaw_rate_rad_s))
+                tilt_error = math.copysign(max(abs(tilt) - c.yaw_deadband_rad, 0.0), tilt)
+                yaw_rate = float(np.clip(self.yaw_gain * tilt_error, -c.max_yaw_rate_rad_s, c.max_yaw_rate_rad_s))
             # away from p_0
             if np.dot(direction, right[:3, 3] - self.p0) < 0:
                 direction = -direction
             # OU lateral noise velocity (exact discretisation) and yaw jitter
             a = math.exp(-dt / c.lateral_noise_tau_s)
-            self._noise_v = a * self._noise_v + c.lateral_noise_mps * math.sqrt(1 - a * a) * self.rng.standard_normal()
+            self._noise_v = a * self._noise_v + self.lateral_noise * math.sqrt(1 - a * a) * self.rng.standard_normal()
             yaw_rate += c.yaw_noise_rad_s * float(self.rng.standard_normal())
             velocity = speed * direction + (lateral + self._noise_v) * v_axis
             norm = float(np.linalg.norm(velocity))
@@ -331,6 +354,25 @@ class ExpertPolicy(Policy):
         self.chunk_size = int(chunk_size)
         self.fps = expert.config.fps
         self._fresh = True
+
+    @classmethod
+    def for_environment(cls, env, seed: int, config: ExpertConfig | None = None, chunk_size: int = 10,
+                        extractor: ContactExtractor | None = None) -> "ExpertPolicy":
+        """The expert policy for a :class:`~vitac.runtime.sim.env.SimEnvironment`.
+
+        Its "eyes" read ``env.truth().arc_length_m``; it restarts from the environment's
+        measured TCP poses (``env.tcp_poses()``), commanding squeezed grippers (opening 0).
+
+        Args:
+            env: the simulated environment (its tactile camera renders at ``env.pad``'s size).
+            seed: the expert's seed (imperfection draws).
+            config: expert parameters.
+            chunk_size: actions per chunk.
+            extractor: contact extractor (default: the project's defaults).
+        """
+        expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, config, extractor)
+        return cls(expert, lambda: env.truth().arc_length_m,
+                   lambda: (seed, env.tcp_poses(), np.zeros(2), env.p0, env.preset.length_m), chunk_size)
 
     def reset(self) -> None:
         """Forget the episode; the next predict restarts the expert from the current poses."""

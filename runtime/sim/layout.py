@@ -82,7 +82,7 @@ def sample_layout(preset: ObjectPreset, config: SimConfig, rng: np.random.Genera
     along = 0.5 * preset.length_m
     centre = p0[:2] + along * direction[:2] + rng.uniform(-1, 1, 2) * 0.5 * config.heap_spread_m
     centre = np.clip(centre, [x0 + 0.06, y0 + 0.06], [x1 - 0.06, y1 - 0.06])
-    spread = config.heap_spread_m * (1.0 + 2.0 * preset.fabric_width_m)
+    spread = config.heap_spread_m * (1.0 + 1.5 * preset.fabric_width_m)
     n = max(8, int(math.ceil(preset.length_m / HEAP_STEP_M)) + 1)
     arc = np.linspace(0.0, preset.length_m, n)
     xy = np.empty((n, 2))
@@ -93,7 +93,7 @@ def sample_layout(preset: ObjectPreset, config: SimConfig, rng: np.random.Genera
     for i in range(1, n):
         to_centre = centre - xy[i - 1]
         dist = float(np.linalg.norm(to_centre))
-        turn_rate = 0.85 * turn_rate + rng.normal(0, 0.35)
+        turn_rate = 0.85 * turn_rate + rng.normal(0, 0.15)
         if dist > spread:
             desired = math.atan2(to_centre[1], to_centre[0])
             err = (desired - heading + math.pi) % (2 * math.pi) - math.pi

@@ -7,6 +7,8 @@ camera): the same seed and sim step always give the same image, whatever the cal
 """
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -49,6 +51,29 @@ class NoiseBank:
             n = np.rint(rng.normal(0.0, self.std, shape)).astype(np.int16)
             self._pos.append(np.clip(n, 0, 255).astype(np.uint8))
             self._neg.append(np.clip(-n, 0, 255).astype(np.uint8))
+
+    @staticmethod
+    @functools.lru_cache(maxsize=8)
+    def shared(shape: tuple[int, int, int], std: float, bank_size: int, seed: int) -> "NoiseBank":
+        """A cached bank (read-only arrays), shared by every renderer with the same arguments."""
+        bank = NoiseBank(tuple(shape), std, bank_size, seed)
+        for a in bank._pos + bank._neg:
+            a.setflags(write=False)
+        return bank
+
+    def noisy_copies(self, image: np.ndarray) -> list[np.ndarray]:
+        """``image`` with each noise frame applied (read-only): a bank of noisy versions of a
+        static background, so a frame costs no noise pass at all."""
+        if not self._pos:
+            out = image.copy()
+            out.setflags(write=False)
+            return [out]
+        out = []
+        for k in range(len(self._pos)):
+            a = cv2.subtract(cv2.add(image, self._pos[k]), self._neg[k])
+            a.setflags(write=False)
+            out.append(a)
+        return out
 
     def apply(self, image: np.ndarray, key: int) -> np.ndarray:
         """``image`` (uint8, the bank's shape) plus the noise frame picked by ``key`` (saturating)."""

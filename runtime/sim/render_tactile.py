@@ -13,12 +13,14 @@ the object through the fingers, ``v`` toward the finger opening). It is composed
   (flat weave, braid, twisted strands, terry loops, microfibre, plain weave), which moves
   with the material as it slides; the band ends at the free end. For a 2D hem the fabric
   continues from the hem toward the finger opening as a faint textured sheet;
-- seeded pixel noise (:class:`~vitac.runtime.sim.noise.NoiseBank`).
+- seeded pixel noise (:class:`~vitac.runtime.sim.noise.NoiseBank`), applied to the gel
+  (a bank of noisy gel frames, one picked per frame): the imprint, being added to the gel,
+  carries the gel's noise.
 
 The imprint texture of a preset is a strip covering the whole object (columns = arc length
 at the pad's ``p2m``), built once per (preset, image size) and cached; each frame is one
-``cv2.warpAffine`` of that strip and two saturating adds, so a 480x480 frame costs about a
-millisecond.
+``cv2.warpAffine`` of that strip and one saturating add onto a pre-noised gel frame, so a
+480x480 frame costs well under a millisecond.
 """
 from __future__ import annotations
 
@@ -137,11 +139,15 @@ def _imprint_strip(preset_json: str, p2m: float, fabric_rows: int) -> tuple[np.n
     band = np.stack([red, green, blue], axis=-1)
     parts = [np.clip(np.rint(band), 0, 255).astype(np.uint8)]
     if preset.kind == "2d" and fabric_rows > 0:
-        y_f = np.arange(fabric_rows, dtype=np.float32)[:, None]
-        tex_f = _texture(preset, x, y_f, period, rng, (fabric_rows, n_cols))
-        fade = np.clip(1.0 - y_f / fabric_rows, 0.0, 1.0)
-        sheet = FABRIC_GAIN * fade * (1.0 + 0.5 * tex_f)
-        parts.append(np.repeat(np.clip(np.rint(sheet), 0, 255).astype(np.uint8)[..., None], 3, axis=-1))
+        # the faint fabric sheet is drawn at a quarter of the resolution and upsampled (cheap)
+        rows_c, cols_c = max(2, fabric_rows // 4), max(2, n_cols // 4)
+        y_f = np.arange(rows_c, dtype=np.float32)[:, None]
+        x_f = np.arange(cols_c, dtype=np.float32)[None, :]
+        tex_f = _texture(preset, x_f, y_f, period / 4.0, rng, (rows_c, cols_c))
+        fade = np.clip(1.0 - y_f / rows_c, 0.0, 1.0)
+        sheet = np.clip(np.rint(FABRIC_GAIN * fade * (1.0 + 0.5 * tex_f)), 0, 255).astype(np.uint8)
+        sheet = cv2.resize(sheet, (n_cols, fabric_rows), interpolation=cv2.INTER_LINEAR)
+        parts.append(np.repeat(sheet[..., None], 3, axis=-1))
     strip = np.ascontiguousarray(np.concatenate(parts, axis=0))
     strip.setflags(write=False)
     return strip, wb
@@ -157,7 +163,7 @@ class TactileRenderer:
         marker_spacing_m, marker_radius_m: marker grid spacing and dot radius [m].
         noise_std: pixel noise std [grey levels].
         noise_bank_size: pre-drawn noise frames.
-        seed: episode seed (noise).
+        seed: seed of the noise bank (frames are picked per step by the caller's key).
     """
 
     def __init__(self, preset: ObjectPreset, pad: TactilePad, *, markers: bool = True,
@@ -171,7 +177,8 @@ class TactileRenderer:
         self.background.setflags(write=False)
         fabric_rows = int(math.ceil(1.2 * max(self.width_px, self.height_px)))
         self.strip, self.band_rows = imprint_strip(preset, float(p2m), fabric_rows)
-        self.noise = NoiseBank((self.height_px, self.width_px, 3), noise_std, noise_bank_size, seed)
+        noise = NoiseBank.shared((self.height_px, self.width_px, 3), noise_std, noise_bank_size, seed)
+        self._noisy_backgrounds = noise.noisy_copies(self.background)
 
     def affine(self, band: Band) -> np.ndarray:
         """(2, 3) map from strip pixels ``(column = arc, row)`` to image pixels for ``band``."""
@@ -189,15 +196,13 @@ class TactileRenderer:
 
         ``key`` picks the noise frame (a hash of seed and sim step, for determinism).
         """
+        gel = self._noisy_backgrounds[key % len(self._noisy_backgrounds)]
         if band is None:
-            img = self.background
-        else:
-            imprint = cv2.warpAffine(self.strip, self.affine(band), (self.width_px, self.height_px),
-                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            img = cv2.add(self.background, imprint)
-        out = self.noise.apply(img, key)
-        return out if out is not self.background else self.background.copy()
+            return gel.copy()
+        imprint = cv2.warpAffine(self.strip, self.affine(band), (self.width_px, self.height_px),
+                                 flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return cv2.add(gel, imprint)
 
     def reference(self) -> np.ndarray:
         """A frame of the untouched gel (no contact), noise frame 0: a reference for extractors."""
-        return self.noise.apply(self.background, 0).copy()
+        return self._noisy_backgrounds[0].copy()

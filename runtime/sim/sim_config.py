@@ -85,7 +85,8 @@ class SimConfig(ConfigModel):
         pad: the tactile sensing region (its image size is the tactile render size).
         top_size_px: top-camera image ``(width, height)`` [px].
         top_view_centre_m: world ``(x, y)`` at the top image centre [m].
-        top_view_size_m: world extent covered by the shorter image side [m].
+        top_view_size_m: table extent covered by the shorter image side [m].
+        top_camera_height_m: height of the top camera's pinhole above the table [m].
         top_noise_std: top-camera pixel noise standard deviation [grey levels].
         tactile_noise_std: tactile pixel noise standard deviation [grey levels].
         tactile_markers: draw GelSight dot markers on the gel.
@@ -98,7 +99,7 @@ class SimConfig(ConfigModel):
         robot: servo loop settings (:class:`SimRobotConfig`).
     """
 
-    p0_m: tuple[float, float, float] = (0.42, 0.10, 0.20)
+    p0_m: tuple[float, float, float] = (0.42, 0.10, 0.12)
     p0_jitter_m: float = Field(0.01, ge=0, le=0.05)
     nominal_direction: tuple[float, float, float] = (0.0, -1.0, 0.0)
     yaw_deviation_max_rad: float = Field(math.radians(6.0), ge=0, le=math.radians(30))
@@ -106,7 +107,7 @@ class SimConfig(ConfigModel):
     start_arc_length_m: float = Field(0.06, gt=0.02, le=0.2)
     start_offset_max_m: float = Field(0.002, ge=0, le=0.01)
     pad_rect_m: tuple[float, float, float, float] = (0.18, 0.62, -0.40, 0.26)
-    heap_spread_m: float = Field(0.05, gt=0, le=0.3)
+    heap_spread_m: float = Field(0.06, gt=0, le=0.3)
 
     slack_tolerance_m: float = Field(0.001, ge=0, le=0.05)
     drift_gain_m2_kg: float = Field(0.12, ge=0, le=10.0)
@@ -123,6 +124,7 @@ class SimConfig(ConfigModel):
     top_size_px: tuple[int, int] = (480, 480)
     top_view_centre_m: tuple[float, float] = (0.40, -0.08)
     top_view_size_m: float = Field(0.72, gt=0.05, le=3.0)
+    top_camera_height_m: float = Field(1.2, gt=0.3, le=5.0)
     top_noise_std: float = Field(2.0, ge=0, le=50)
     tactile_noise_std: float = Field(2.5, ge=0, le=50)
     tactile_markers: bool = True

@@ -139,7 +139,7 @@ class TracingWorld:
             self.preset, self.pad, markers=self.config.tactile_markers,
             marker_spacing_m=self.config.marker_spacing_m, marker_radius_m=self.config.marker_radius_m,
             noise_std=self.config.tactile_noise_std, noise_bank_size=self.config.noise_bank_size,
-            seed=mix_key(seed, _CAMERA_TACTILE))
+            seed=_CAMERA_TACTILE)
         self._top_renderers: dict[tuple[int, int], TopRenderer] = {}
         self.reset(seed)
 
@@ -266,6 +266,11 @@ class TracingWorld:
         self._update_band(pad)
 
     @property
+    def drift_m(self) -> float:
+        """Accumulated 2D hem drift toward the finger opening [m]."""
+        return self._drift
+
+    @property
     def holding(self) -> bool:
         """The right gripper still holds the object."""
         return self._holding
@@ -387,7 +392,7 @@ class TracingWorld:
         if key not in self._top_renderers:
             if len(self._top_renderers) > 4:
                 self._top_renderers.clear()
-            self._top_renderers[key] = TopRenderer(self.config, w, h, seed=mix_key(self.seed, _CAMERA_TOP))
+            self._top_renderers[key] = TopRenderer(self.config, w, h, seed=_CAMERA_TOP)
         return self._top_renderers[key].render(self.top_scene(), mix_key(self.seed, self.steps, _CAMERA_TOP))
 
     def top_scene(self) -> TopScene:
@@ -403,20 +408,20 @@ class TracingWorld:
             if pickup < pr.length_m:
                 i0 = int(np.searchsorted(lay.heap_arc, pickup))
                 heap = np.vstack([lay.heap_point(pickup)[None], lay.heap_xy[i0:]])
-                hanging = np.array([contact[:2], heap[0]])
-                free_end = heap[-1]
-            else:
+                hanging = np.array([contact, np.r_[heap[0], 0.0]])
+                free_end = np.r_[heap[-1], 0.0]
+            else:  # the tail dangles below the fingers
                 heap = np.zeros((0, 2))
-                free_end = contact[:2].copy()
-                hanging = np.array([contact[:2], free_end])
+                free_end = contact - np.array([0.0, 0.0, max(0.0, pr.length_m - s)])
+                hanging = np.array([contact, free_end])
         else:
             # lost: the traced part fell onto the pad where it was, the rest stays in the heap
             taut = np.array([self._p0 * [1, 1, 0], contact * [1, 1, 0]])
             i0 = int(np.searchsorted(lay.heap_arc, s))
             heap = lay.heap_xy[i0:] if i0 < len(lay.heap_xy) else lay.heap_xy[-1:]
-            hanging = np.array([contact[:2], heap[0]])
-            free_end = heap[-1]
-        return TopScene(preset=pr, taut_xyz=taut, hanging_xy=hanging, heap_xy=heap, free_end_xy=free_end,
+            hanging = np.array([contact * [1, 1, 0], np.r_[heap[0], 0.0]])
+            free_end = np.r_[heap[-1], 0.0]
+        return TopScene(preset=pr, taut_xyz=taut, hanging_xyz=hanging, heap_xy=heap, free_end_xyz=free_end,
                         tcp={arm: t.copy() for arm, t in self._tcp.items()}, gripper_openings=self._openings.copy())
 
 

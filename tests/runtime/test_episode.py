@@ -61,7 +61,7 @@ def _canon(ee: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("encode_workers", [0, 2])
 def test_round_trip_every_field(tmp_path, encode_workers):
-    """Every appended field, event, outcome and meta reads back equal (lossless codecs exactly), with or without encoder threads."""
+    """Every appended field, event, outcome and meta reads back equal (lossless codecs exactly), any encoder threads."""
     path = tmp_path / "ep.hdf5"
     frames = _write(path, encode_workers=encode_workers)
     with Episode.open(path) as ep:
@@ -391,3 +391,46 @@ def test_killed_writer_leaves_recoverable_partial(tmp_path):
         assert len(ep) == 10  # two flushes of 5; the 2 buffered frames died with the process
         np.testing.assert_array_equal(ep.sim["i"], np.arange(10))
         assert ep.image("top", 9).shape == (16, 16, 3)
+
+
+def test_update_episode_is_atomic_and_serialised(tmp_path):
+    """update_episode keeps the original on error, and concurrent updates never lose each other's change."""
+    import threading
+
+    from vitac.runtime.episode import update_episode
+
+    path = tmp_path / "ep.hdf5"
+    _write(path, n=2)
+    with pytest.raises(RuntimeError):
+        with update_episode(path) as f:
+            f.attrs["half_done"] = True
+            raise RuntimeError("boom")
+    with h5py.File(path, "r") as f:
+        assert "half_done" not in f.attrs
+    holding, b_entered, release = threading.Event(), threading.Event(), threading.Event()
+
+    def first():
+        with update_episode(path) as f:
+            holding.set()
+            release.wait(10)
+            f.attrs["first"] = 1
+
+    def second():
+        holding.wait(10)
+        with update_episode(path) as f:
+            b_entered.set()
+            f.attrs["second"] = 2
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    assert holding.wait(10)
+    assert not b_entered.wait(0.2)  # the second update waits for the first
+    release.set()
+    for t in threads:
+        t.join(10)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["first"] == 1 and f.attrs["second"] == 2
+    with pytest.raises(EpisodeError):
+        with update_episode(tmp_path / "missing.hdf5"):
+            pass

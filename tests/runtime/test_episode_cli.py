@@ -35,7 +35,7 @@ def _episode(path, n=10, contact=True, close=True):
                  joint_positions=np.zeros(14), gripper=g, qpos=np.concatenate([ee, g]),
                  action=np.concatenate([ee, g]), sim={"arc_length": 0.02 * t})
     w.add_event(0.2, "fault", "contact lost", frames=1)
-    w.set_outcome({"outcome": "success"})
+    w.set_outcome({"outcome": "success", "success_time_s": float("nan")})
     return w.close() if close else w
 
 
@@ -47,7 +47,8 @@ def test_info_json_reports_summary(tmp_path, capsys):
     assert s["frames"] == 10 and s["complete"] and s["meta"]["object"] == "towel"
     assert s["cameras"]["top"]["codec"] == "jpeg" and s["cameras"]["tactile"]["codec"] == "png"
     assert s["cameras"]["tactile"]["width"] == SIZE and s["cameras"]["tactile"]["bytes_per_frame"]["median"] > 0
-    assert s["outcome"] == {"outcome": "success"} and s["events"]["count"] == 1
+    assert s["outcome"] == {"outcome": "success", "success_time_s": None}  # strict JSON: NaN -> null
+    assert s["events"]["count"] == 1
     assert s["sim_keys"] == ["arc_length"] and s["labels"] is None
     assert abs(s["duration_s"] - 10 / 30) < 1e-9
 
@@ -81,6 +82,8 @@ def test_label_writes_labels_then_skips(tmp_path, capsys):
     assert len(s["skipped"]) == 2 and not s["labelled"]
     assert main(["label", str(tmp_path / "a.hdf5"), "--force"]) == 0
     assert "1 labelled" in capsys.readouterr().out
+    assert main(["label", str(tmp_path), "--force", "--workers", "2", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["labelled"]) == 2
     assert main(["episode", "info", str(tmp_path / "a.hdf5"), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["labels"]["completion_max"] == 1.0 and info["labels"]["contact_fraction"] == 0.9
@@ -115,4 +118,30 @@ def test_recover_command_finalises_partial(tmp_path, capsys):
     assert "closing mark" in capsys.readouterr().err
     assert main(["episode", "recover", str(partial_path(tmp_path / "ep.hdf5"))]) == 0
     with Episode.open(tmp_path / "ep.hdf5") as ep:
-        assert len(ep) == 9 and ep.outcome == {"outcome": "success"}
+        assert len(ep) == 9 and ep.outcome["outcome"] == "success"
+
+
+def test_label_contact_config_file_is_applied(tmp_path, capsys):
+    """`vitac label --contact-config` builds the extractor from the YAML (an impossible threshold finds nothing)."""
+    _episode(tmp_path / "a.hdf5", n=3)
+    cfg = tmp_path / "contact.yaml"
+    cfg.write_text("threshold: 255\n")
+    assert main(["label", str(tmp_path), "--json", "--contact-config", str(cfg)]) == 1
+    s = json.loads(capsys.readouterr().out)
+    assert "no contact" in s["failed"][0]["error"]
+    cfg.write_text("threshhold: 3\n")
+    assert main(["label", str(tmp_path), "--contact-config", str(cfg)]) == 1
+    assert "threshhold" in capsys.readouterr().err
+
+
+def test_info_verify_finds_a_corrupt_frame(tmp_path, capsys):
+    """`episode info --verify` decodes every image and fails naming the frame whose bytes are corrupt."""
+    import h5py
+
+    path = _episode(tmp_path / "ep.hdf5", n=4)
+    assert main(["episode", "info", str(path), "--verify", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["verified_frames"] == {"tactile": 4, "top": 4}
+    with h5py.File(path, "r+") as f:
+        f["observations/images/tactile"][2] = np.arange(50, dtype=np.uint8)
+    assert main(["episode", "info", str(path), "--verify"]) == 1
+    assert "tactile[2]" in capsys.readouterr().err

@@ -324,7 +324,9 @@ def test_bench_ik_report_shape():
     assert {"dual_arm_warm_solve", "dual_arm_cold_solve", "warm_vs_pink_daqp"} <= set(names)
     assert names["warm_vs_pink_daqp"]["unit"] == "x"
     assert names["dual_arm_warm_success"]["median"] == 100.0
-    assert doc["baselines"][0]["source"] == "issue 2 (measured on this machine)"
+    sources = {b["name"]: b["source"] for b in doc["baselines"]}
+    assert sources["pink_daqp_dual_arm_solve"] == "issue 2 (measured on this machine)"
+    assert sources["pinocchio_example_dual_arm_warm_solve"] == "measured in this run"
 
 
 def test_restarts_recover_cold_failures(kin):
@@ -384,3 +386,85 @@ def test_shared_instance_is_thread_safe(kin):
     finally:
         sys.setswitchinterval(interval)
     assert not errors
+
+
+#: The reference figures (shared/reference/yumi-kinematics.md), typed in independently of the URDF.
+REFERENCE_CHAIN = {  # joint: (xyz, rpy, lower, upper, velocity)
+    "2": ((0.03, 0, 0.1), (np.pi / 2, 0, 0), -2.50454747661, 0.759218224618, 3.14159265359),
+    "7": ((-0.03, 0.17283, 0), (-np.pi / 2, 0, 0), -2.94087978961, 2.94087978961, 3.14159265359),
+    "3": ((-0.04188, 0, 0.07873), (np.pi / 2, -np.pi / 2, 0), -2.15548162621, 1.3962634016, 3.14159265359),
+    "4": ((0.0405, 0.16461, 0), (-np.pi / 2, 0, 0), -5.06145483078, 5.06145483078, 6.98131700798),
+    "5": ((-0.027, 0, 0.10039), (np.pi / 2, 0, 0), -1.53588974176, 2.40855436775, 6.98131700798),
+    "6": ((0.027, 0.029, 0), (-np.pi / 2, 0, 0), -3.99680398707, 3.99680398707, 6.98131700798),
+}
+REFERENCE_JOINT_1 = {
+    "r": ((0.05355, -0.0725, 0.41492), (-0.9795, -0.5682, -2.3155)),
+    "l": ((0.05355, 0.0725, 0.41492), (0.9781, -0.5716, 2.3180)),
+}
+
+
+def test_urdf_matches_the_reference_figures():
+    """Every arm joint's origin, axis, limits and speed in the URDF equal the reference table."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(BUNDLED_URDF).getroot()
+    joints = {j.get("name"): j for j in root.findall("joint")}
+
+    def floats(text):
+        return [float(v) for v in text.split()]
+
+    for side in ("l", "r"):
+        table = {"1": (*REFERENCE_JOINT_1[side], -2.94087978961, 2.94087978961, 3.14159265359), **REFERENCE_CHAIN}
+        for num, (xyz, rpy, lower, upper, velocity) in table.items():
+            j = joints[f"yumi_joint_{num}_{side}"]
+            assert j.get("type") == "revolute"
+            np.testing.assert_allclose(floats(j.find("origin").get("xyz")), xyz, atol=1e-12)
+            np.testing.assert_allclose(floats(j.find("origin").get("rpy")), rpy, atol=1e-12)
+            assert floats(j.find("axis").get("xyz")) == [0, 0, 1]
+            limit = j.find("limit")
+            assert float(limit.get("lower")) == lower and float(limit.get("upper")) == upper
+            assert float(limit.get("velocity")) == velocity
+        chain = [joints[f"yumi_joint_{n}_{side}"] for n in ("1", "2", "7", "3", "4", "5", "6")]
+        chain += [joints[f"yumi_link_7_{side}_joint"], joints[f"yumi_tcp_{side}_joint"]]
+        assert chain[0].find("parent").get("link") == "yumi_body"
+        for a, b in zip(chain, chain[1:]):                     # physical order 1, 2, 7, 3, 4, 5, 6, flange, TCP
+            assert a.find("child").get("link") == b.find("parent").get("link")
+        flange = joints[f"yumi_link_7_{side}_joint"].find("origin")
+        np.testing.assert_allclose(floats(flange.get("xyz")), [0, 0, 0.007])
+        np.testing.assert_allclose(floats(flange.get("rpy")), [0, 0, np.pi])
+        tcp = joints[f"yumi_tcp_{side}_joint"].find("origin")
+        np.testing.assert_allclose(floats(tcp.get("xyz")), [0, 0, 0.13])
+    np.testing.assert_allclose(floats(joints["yumi_base_link_joint"].find("origin").get("xyz")), [0, 0, 0.1])
+
+
+def test_limit_margin_is_kept_by_ik(kin):
+    """With limit_margin_rad, IK results stay that far inside the URDF limits, which lower/upper still report."""
+    margin = 0.05
+    inner = YumiKinematics(KinematicsConfig(limit_margin_rad=margin))
+    np.testing.assert_array_equal(inner.lower, kin.lower)
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        targets = kin.forward(rng.uniform(kin.lower, kin.upper))          # some need joints near a limit
+        res = inner.solve_ik(targets, rng.uniform(kin.lower, kin.upper))
+        assert np.all(res.q >= kin.lower + margin - 1e-12) and np.all(res.q <= kin.upper - margin + 1e-12)
+
+
+def test_static_target_does_not_creep(kin):
+    """Solving for the pose the arm is already at returns q_init unchanged in 0 iterations (no posture creep)."""
+    rng = np.random.default_rng(9)
+    q = interior_sample(kin, rng)
+    res = kin.solve_ik(kin.forward(q), q)
+    assert res.success and res.iterations == 0
+    np.testing.assert_array_equal(res.q, q)
+
+
+def test_arm_chain_solver_directly(kin):
+    """solve_arm_ik reaches a nearby target in reduced-q order, within the chain's limits."""
+    from vitac.runtime.arm_ik import solve_arm_ik
+
+    chain = kin.arm_chain("right")
+    q = kin.ready_posture()
+    target = kin.forward(q + 0.03)["right"]
+    sol = solve_arm_ik(chain, pin.SE3(target[:3, :3], target[:3, 3]), q[chain.index], kin.config)
+    assert sol.success and sol.position_error_m <= kin.config.position_tolerance_m
+    assert np.all(sol.q >= chain.lower) and np.all(sol.q <= chain.upper)

@@ -230,3 +230,56 @@ def test_stored_tactile_reference_is_used_by_the_labeller(tmp_path):
         assert ep.tactile_reference.shape == (SIZE, SIZE, 3)
         labels = label_episode(ep)
     np.testing.assert_allclose(labels.contact_uv, np.array(uv, float), atol=0.6)
+
+
+def test_mirrored_setup_slides_the_left_arm(tmp_path):
+    """meta extra sliding_arm='left' takes the contact through the left TCP and p0 from the right TCP."""
+    path = tmp_path / "ep.hdf5"
+    n = 4
+    right = write_episode(path, [((SIZE - 1) / 2,) * 2] * n, extra={"sliding_arm": "left"})
+    with Episode.open(path) as ep:
+        labels = label_episode(ep)
+    # the left TCP sits still at P0: every contact is there, p0 is the (moving) right TCP at frame 0
+    np.testing.assert_allclose(labels.contact_world, np.tile(P0, (n, 1)), atol=2e-4)
+    np.testing.assert_allclose(labels.info["fixed_point_m"], right[0])
+    assert labels.info["sliding_arm"] == "left"
+
+
+def test_pad_of_wrong_resolution_is_refused(tmp_path):
+    """An explicit pad whose image size differs from the stored tactile frames is an InputError naming pad."""
+    path = tmp_path / "ep.hdf5"
+    write_episode(path, [(60, 60)] * 2)
+    with Episode.open(path) as ep, pytest.raises(InputError, match="pad"):
+        label_episode(ep, pad=TactilePad())
+
+
+def test_labels_match_simulator_ground_truth(tmp_path):
+    """On a simulated pull, labelled contacts, world points and traced length agree with the simulator's truth."""
+    from vitac.runtime.sim.env import SimEnvironment
+    from vitac.runtime.sim.sim_config import SimConfig
+
+    env = SimEnvironment("shoelace", seed=3, config=SimConfig(pad=TactilePad(image_width_px=160, image_height_px=160),
+                                                                top_size_px=(96, 96)))
+    kin, start, q = env.kinematics, env.start_tcp_poses(), env.robot.read_state().joint_positions
+    meta = EpisodeMeta(sim=True, object="shoelace", object_kind="1d", extra={"tactile_pad": env.pad.model_dump()})
+    path = tmp_path / "sim.hdf5"
+    with EpisodeWriter(path, meta) as w:
+        w.set_tactile_reference(env.tactile_reference())
+        for t in range(20):
+            target = start["right"].copy()
+            target[:3, 3] += env.nominal_direction * 0.25 * t / 30.0   # pull at 0.25 m/s
+            q = kin.solve_ik({"right": target}, q).q
+            env.robot.command_joints(q)
+            env.step_for(1 / 30)
+            st = env.robot.read_state()
+            ee = kin.ee_pose(st.joint_positions)
+            w.append(top=env.world.render_top(), tactile=env.world.render_tactile(), ee_pose=ee,
+                     joint_positions=st.joint_positions, gripper=st.gripper, qpos=np.r_[ee, st.gripper],
+                     action=np.r_[ee, st.gripper], timestamp=env.time_s, sim=env.truth().to_dict())
+    with Episode.open(path) as ep:
+        labels, sim = label_episode(ep), ep.sim
+    assert sim["holding"][-1] == 1.0 and labels.has_contact.all()
+    np.testing.assert_allclose(labels.contact_uv, sim["contact_uv_px"], atol=0.5)
+    np.testing.assert_allclose(labels.contact_world, sim["contact_world"], atol=5e-4)
+    np.testing.assert_allclose(labels.info["fixed_point_m"], sim["p0"][0], atol=1e-4)
+    assert abs(labels.info["traced_length_m"] - sim["arc_length_m"][-1]) < 2e-3  # taut, straight segment

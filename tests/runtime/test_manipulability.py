@@ -48,7 +48,7 @@ def test_independent_of_jacobian_frame(kin):
     """w is the same with the TCP-local Jacobian as with the world-aligned one."""
     rng = np.random.default_rng(1)
     q = rng.uniform(kin.lower, kin.upper)
-    arm_model = kin._arms["left"]
+    arm_model = kin.arm_chain("left")
     j_local = pin.computeFrameJacobian(arm_model.model, arm_model.data, q[arm_model.index], arm_model.frame_id,
                                        pin.LOCAL)
     assert yoshikawa_manipulability(j_local) == pytest.approx(kin.manipulability(q, "left"), rel=1e-9)
@@ -110,6 +110,10 @@ def test_running_source_starts_at_ready_and_grows(kin):
         for arm in ("left", "right"):
             assert reading.w_max[arm] >= previous[arm] and reading.w_max[arm] >= reading.w[arm]
         previous = dict(reading.w_max)
+    assert monitor.w_max["left"] > kin.manipulability(q, "left")
+    monitor.reset()
+    assert monitor.w_max["left"] == pytest.approx(kin.manipulability(q, "left"))
+    assert set(reading.to_dict()) == {"w", "w_max", "ratio", "alert"}
 
 
 def test_config_validation():

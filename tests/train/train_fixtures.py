@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from vitac.runtime.episode import EpisodeMeta, EpisodeWriter, write_labels
 from vitac.runtime.labels import Labels
@@ -80,3 +81,9 @@ def tiny_config(**overrides) -> TrainConfig:
     }
     base.update(overrides)
     return preset("small", base)
+
+
+@pytest.fixture(scope="session")
+def synthetic_data(tmp_path_factory) -> Path:
+    """Four labelled synthetic episodes of 40 frames (written once per session)."""
+    return write_dataset(tmp_path_factory.mktemp("train_data"), n_episodes=4, n_frames=40)

@@ -47,9 +47,9 @@ def _run(runner: ChunkRunner, steps: int, prime_latency_s: float = 0.0):
         now = t / FPS
         for r in runner.poll(now):
             runner.add_result(r)
-        if runner.wants_request(t):
-            runner.submit(_request(t, now))
         out.append(runner.action(t))
+        if runner.wants_request(t):  # after the hand-over, as the controller does
+            runner.submit(_request(t, now))
     return out
 
 

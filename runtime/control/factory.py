@@ -1,0 +1,154 @@
+"""Builders of a ready :class:`TracingController`: the simulator default and from a daemon config.
+
+``build_sim_controller`` is what ``vitac trace --sim`` and ``vitac serve --sim`` use: the
+embedded simulator (:class:`~vitac.runtime.control.plant.SimPlant`), a policy (an exported
+ONNX file, a :class:`~vitac.runtime.policy_base.Policy`, or the scripted expert), and the
+controller. ``build_controller_from_config`` maps the daemon's ``robot.yaml`` document
+(``backend: sim | egm``) onto the same.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from vitac.runtime.config import build_config
+from vitac.runtime.control.config import ControllerConfig
+from vitac.runtime.control.plant import HardwarePlant, SimPlant
+from vitac.runtime.control.tracing_controller import TracingController
+from vitac.runtime.errors import ConfigError
+from vitac.runtime.policy_base import Policy
+
+__all__ = ["build_sim_controller", "build_controller_from_config", "build_expert_policy", "load_policy",
+           "EXPERT_CONTROLLER_DEFAULTS"]
+
+#: Controller settings the scripted expert needs: it re-plans at every call (its chunk is an
+#: extrapolation), so one action per chunk and, in simulated time, no modelled latency.
+EXPERT_CONTROLLER_DEFAULTS = {"n_action_steps": 1, "sim_inference_latency_s": 0.0, "latency_margin_steps": 0}
+
+
+def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
+    """The simulator's scripted tactile-servo expert behind the Policy interface (sim only)."""
+    from vitac.runtime.sim.expert import ExpertPolicy, TactileServoExpert
+
+    env = plant.env
+    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp)
+
+    def start():
+        e = plant.env
+        return (plant.seed, e.tcp_poses(), e.robot.read_state().gripper, e.p0, e.preset.length_m)
+
+    return ExpertPolicy(expert, lambda: float(plant.env.truth().arc_length_m), start, chunk_size=chunk_size)
+
+
+def load_policy(model: str | Path, onnx_config: dict | None = None) -> Policy:
+    """An :class:`~vitac.runtime.policy.OnnxPolicy` from a file.
+
+    Raises:
+        ModelError: missing file, foreign schema, bad metadata.
+    """
+    from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
+
+    cfg = build_config(OnnxPolicyConfig, onnx_config or {})
+    return OnnxPolicy.load(model, cfg)
+
+
+def _controller_config(config: ControllerConfig | dict | None, expert: bool) -> ControllerConfig:
+    if isinstance(config, ControllerConfig):
+        return config
+    data = dict(EXPERT_CONTROLLER_DEFAULTS) if expert else {}
+    data.update(config or {})
+    return build_config(ControllerConfig, data)
+
+
+def _sim_config(image_size: int | None):
+    if image_size is None:
+        return None
+    from vitac.runtime.sim.sim_config import SimConfig
+    from vitac.runtime.tactile import TactilePad
+
+    return SimConfig(top_size_px=(image_size, image_size),
+                     pad=TactilePad(image_width_px=image_size, image_height_px=image_size))
+
+
+def build_sim_controller(object: str = "cable", model: str | Path | Policy | None = None,
+                         episodes_dir: str | Path = "episodes", seed: int = 0, realtime: bool = True,
+                         config: ControllerConfig | dict | None = None, policy: str = "onnx",
+                         image_size: int | None = None, sim_config: Any = None,
+                         onnx_config: dict | None = None) -> TracingController:
+    """A controller on the embedded simulator.
+
+    Args:
+        object: simulator object preset (``cable``, ``shoelace``, ``towel``, ``cloth``, ``rope``, ``napkin``).
+        model: an exported ``.onnx`` path, a :class:`Policy`, or None (no model: ``start``
+            refuses, unless ``policy="expert"``).
+        episodes_dir: where runs are recorded.
+        seed: seed of the first scene (each start uses the next).
+        realtime: wall-clock threads (daemon, bench) or the simulated clock (tests, CLI).
+        config: controller settings (a :class:`ControllerConfig` or a dict of overrides).
+        policy: ``onnx`` (use ``model``) or ``expert`` (the scripted expert; ``model`` ignored).
+        image_size: render size of both cameras [px] (None = the simulator's default, 480).
+        sim_config: a full SimConfig (overrides ``image_size``).
+        onnx_config: :class:`~vitac.runtime.policy.OnnxPolicyConfig` fields (providers, threads).
+
+    Raises:
+        SimError: unknown object. ModelError: the model cannot be loaded.
+    """
+    from vitac.runtime.kinematics import YumiKinematics
+
+    if policy not in ("onnx", "expert"):
+        raise ConfigError("policy", policy, "expected 'onnx' or 'expert'")
+    kin = YumiKinematics()
+    plant = SimPlant(object, seed=seed, sim_config=sim_config if sim_config is not None else _sim_config(image_size),
+                     kinematics=kin)
+    if policy == "expert":
+        pol: Policy | None = build_expert_policy(plant)
+    elif model is None or isinstance(model, Policy):
+        pol = model
+    else:
+        pol = load_policy(model, onnx_config)
+    cfg = _controller_config(config, expert=policy == "expert")
+    return TracingController(plant, pol, kin, cfg, episodes_dir=episodes_dir, realtime=realtime, seed=seed)
+
+
+def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
+    """The controller a daemon config document describes (``vitac.server.config.DaemonConfig`` dumped).
+
+    Keys used: ``backend`` (``sim`` | ``egm``), ``model``, ``policy`` (``onnx`` | ``expert``),
+    ``episodes_dir``, ``sim`` (``object``, ``seed``, ``image_size``, ``realtime``), ``robot``
+    (EGM: :class:`~vitac.runtime.robots.egm.EgmConfig` fields plus ``cameras``: name ->
+    ``{source, width, height, fps}``, ``object``, ``object_kind``), ``controller``
+    (:class:`ControllerConfig` fields).
+
+    Raises:
+        ConfigError: unknown backend or a bad field.
+    """
+    backend = doc.get("backend", "sim")
+    episodes_dir = doc.get("episodes_dir") or "episodes"
+    controller_cfg = doc.get("controller") or {}
+    if backend == "sim":
+        sim = doc.get("sim") or {}
+        return build_sim_controller(object=sim.get("object", "cable"), model=doc.get("model"),
+                                    episodes_dir=episodes_dir, seed=int(sim.get("seed", 0)),
+                                    realtime=bool(sim.get("realtime", True)), config=controller_cfg,
+                                    policy=doc.get("policy", "onnx"), image_size=sim.get("image_size"))
+    if backend != "egm":
+        raise ConfigError("backend", backend, "expected 'sim' or 'egm'")
+    from vitac.runtime.capture import OpenCVCamera
+    from vitac.runtime.kinematics import YumiKinematics
+    from vitac.runtime.robots.egm import EgmConfig, EgmRobot
+
+    robot_doc = dict(doc.get("robot") or {})
+    cams = robot_doc.pop("cameras", None) or {}
+    obj = robot_doc.pop("object", "unknown")
+    kind = robot_doc.pop("object_kind", "1d")
+    if set(cams) != {"top", "tactile"}:
+        raise ConfigError("robot.cameras", sorted(cams), "expected 'top' and 'tactile' entries {source, width, height, fps}")
+    kin = YumiKinematics()
+    robot = EgmRobot(build_config(EgmConfig, robot_doc), kin.lower, kin.upper)
+    cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),
+                                  fps=c.get("fps")) for name, c in cams.items()}
+    plant = HardwarePlant(robot, cameras, object_name=obj, object_kind=kind)
+    model = doc.get("model")
+    pol = load_policy(model) if model else None
+    return TracingController(plant, pol, kin, _controller_config(controller_cfg, expert=False),
+                             episodes_dir=episodes_dir, realtime=True)

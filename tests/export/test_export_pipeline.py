@@ -1,0 +1,205 @@
+"""`vitac export`: parity with PyTorch, the metadata contract, fp16/int8 variants, loud failure."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from vitac.cli import main
+from vitac.export import verify as verify_mod
+from vitac.export.frames import episode_frames
+from vitac.export.pipeline import ExportOptions, build_export, resolve_checkpoint
+from vitac.export.synthetic import write_synthetic_episodes
+from vitac.export.wrapper import InferenceWrapper
+from vitac.runtime.errors import ConfigError
+from vitac.runtime.model_metadata import METADATA_KEY, SCHEMA_KEY, SCHEMA_VERSION, parse_metadata_props
+from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
+from vitac.runtime.spaces import CARTESIAN_NAMES
+from vitac.train.checkpoint import load_checkpoint, save_checkpoint
+from vitac.train.configuration import preset
+from vitac.train.model import ViTacACT
+from vitac.train.normalisation import NormalisationStats
+
+CPU = OnnxPolicyConfig(providers=["cpu"], warmup_runs=1)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """A small random-init checkpoint inside a run directory, and 3 synthetic episodes."""
+    root = tmp_path_factory.mktemp("export")
+    episodes = root / "episodes"
+    write_synthetic_episodes(episodes, n_episodes=3, n_frames=8, seed=0)
+    torch.manual_seed(0)
+    cfg = preset("small")
+    model = ViTacACT(cfg.policy).eval()
+    rng = np.random.default_rng(0)
+    states = [0.3 + 0.05 * rng.standard_normal((40, 16))]
+    stats = NormalisationStats.from_arrays(states, [s + 0.001 for s in states])
+    ckpt = save_checkpoint(root / "run" / "checkpoints" / "best", model, stats,
+                           preprocessing={c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
+                           train_config=cfg.model_dump(mode="json"), dataset_fingerprint="sha256:abc")
+    return {"root": root, "episodes": episodes, "run": root / "run", "checkpoint": ckpt}
+
+
+@pytest.fixture(scope="module")
+def exported(setup):
+    """The fp32 file written by the `vitac export` command from the run directory."""
+    out = setup["root"] / "model.onnx"
+    code = main(["export", str(setup["run"]), "--out", str(out), "--data", str(setup["episodes"]), "--quiet"])
+    assert code == 0
+    return out
+
+
+def _reference(checkpoint):
+    model, config, stats, extra = load_checkpoint(checkpoint)
+    arrays = {k: getattr(stats, k) for k in ("state_mean", "state_std", "action_mean", "action_std")}
+    return InferenceWrapper(model, arrays).eval(), stats, extra
+
+
+def test_export_matches_pytorch_on_episode_frames(setup, exported):
+    """onnxruntime on the written file matches PyTorch to 1e-4 on normalised actions and completion."""
+    wrapper, stats, extra = _reference(setup["checkpoint"])
+    frames = episode_frames(setup["episodes"], extra["preprocessing"], 4, seed=3)
+    state = np.stack([f[1] for f in frames])
+    top, tactile = np.stack([f[2] for f in frames]), np.stack([f[3] for f in frames])
+    session = ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
+    actions, completion = session.run(["actions", "completion"], {"state": state, "top": top, "tactile": tactile})
+    with torch.no_grad():
+        ref_a, ref_c = wrapper(torch.from_numpy(state), torch.from_numpy(top), torch.from_numpy(tactile))
+    assert actions.shape == (4, 30, 16) and completion.shape == (4, 30)
+    err = np.abs((actions - ref_a.numpy()) / stats.action_std).max()
+    assert err <= 1e-4
+    assert np.abs(completion - ref_c.numpy()).max() <= 1e-4
+
+
+def test_file_is_one_self_contained_opset17_ir8_graph(exported):
+    """The file has opset 17, IR 8, no external data, dynamic batch, and the contract's I/O names."""
+    model = onnx.load(str(exported), load_external_data=False)
+    assert model.ir_version == 8
+    assert {o.domain: o.version for o in model.opset_import}[""] == 17
+    assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
+    assert [i.name for i in model.graph.input] == ["state", "top", "tactile"]
+    assert [o.name for o in model.graph.output] == ["actions", "completion"]
+    for value in model.graph.input:
+        assert value.type.tensor_type.shape.dim[0].dim_param == "batch"
+    types = {i.name: i.type.tensor_type.elem_type for i in model.graph.input}
+    assert types == {"state": onnx.TensorProto.FLOAT, "top": onnx.TensorProto.UINT8, "tactile": onnx.TensorProto.UINT8}
+
+
+def test_metadata_round_trips_checkpoint_facts(setup, exported):
+    """The metadata carries the checkpoint's fps, chunk, names, preprocessing, stats and fingerprint."""
+    _, stats, extra = _reference(setup["checkpoint"])
+    model = onnx.load(str(exported), load_external_data=False)
+    props = {p.key: p.value for p in model.metadata_props}
+    assert props[SCHEMA_KEY] == SCHEMA_VERSION
+    md = parse_metadata_props(props)
+    assert md.fps == 30.0 and md.chunk_size == 30 and md.state_space == "cartesian"
+    assert md.state_names == list(CARTESIAN_NAMES) == md.action_names
+    for cam in ("top", "tactile"):
+        assert md.cameras[cam].preprocessing == json.loads(json.dumps(extra["preprocessing"][cam]))
+        assert (md.cameras[cam].width, md.cameras[cam].height) == (96, 96)
+    np.testing.assert_allclose(md.normalisation.action_std, stats.action_std, rtol=1e-6)
+    np.testing.assert_allclose(md.normalisation.state_mean, stats.state_mean, rtol=1e-6)
+    assert md.dataset_fingerprint == "sha256:abc"
+    assert md.policy_config["d_model"] == 192 and md.train_config["name"] == "small"
+    assert md.export.precision == "fp32" and md.export.verification["fp32"]["ok"] is True
+    assert md.export.verification["fp32"]["episodes"]["n"] > 0
+    assert md.code_version.vitac
+    assert json.loads(props[METADATA_KEY])["export"]["source"].endswith("best")
+
+
+def test_dynamic_batch_gives_per_sample_results(exported):
+    """A batch of 3 gives the same chunks as three batch-1 runs."""
+    rng = np.random.default_rng(1)
+    session = ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
+    feed = {"state": rng.normal(0.3, 0.05, (3, 16)).astype(np.float32),
+            "top": rng.integers(0, 256, (3, 96, 96, 3), dtype=np.uint8),
+            "tactile": rng.integers(0, 256, (3, 96, 96, 3), dtype=np.uint8)}
+    batched = session.run(["actions"], feed)[0]
+    for i in range(3):
+        single = session.run(["actions"], {k: v[i:i + 1] for k, v in feed.items()})[0]
+        np.testing.assert_allclose(single[0], batched[i], atol=1e-5)
+
+
+def test_run_directory_resolves_to_best_checkpoint(setup, tmp_path):
+    """A run directory means its checkpoints/best; anything else is a ConfigError naming the path."""
+    assert resolve_checkpoint(setup["run"]) == setup["checkpoint"]
+    assert resolve_checkpoint(setup["checkpoint"]) == setup["checkpoint"]
+    with pytest.raises(ConfigError, match=str(tmp_path)):
+        resolve_checkpoint(tmp_path)
+
+
+def test_verification_failure_exits_nonzero_and_writes_nothing(setup, monkeypatch, capsys):
+    """Past the tolerance, `vitac export` prints the error table, exits 1 and leaves no file."""
+    monkeypatch.setitem(verify_mod.TOLERANCES, "fp32", verify_mod.Tolerance(actions_max_abs=1e-12))
+    out = setup["root"] / "rejected.onnx"
+    code = main(["export", str(setup["checkpoint"]), "--out", str(out), "--exporter", "torchscript", "--quiet"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "past the tolerance" in err and "max_abs<=1e-12" in err and "NO" in err
+    assert not out.exists() and not list(out.parent.glob(".rejected.onnx.tmp-*"))
+
+
+def test_verify_reports_errors_of_a_perturbed_graph():
+    """verify_session measures the error it is shown and raises VerificationError past the bound."""
+    stats = {"state_mean": np.zeros(16), "state_std": np.ones(16), "action_mean": np.zeros(16),
+             "action_std": np.full(16, 2.0)}
+    sample = verify_mod.Sample("random", np.zeros((2, 16), np.float32), np.zeros((2, 8, 8, 3), np.uint8),
+                               np.zeros((2, 8, 8, 3), np.uint8))
+    ref = lambda s, t, c: (np.ones((2, 5, 16)), np.full((2, 5), 0.5))  # noqa: E731
+    off = lambda s, t, c: (np.ones((2, 5, 16)) + 2e-3, np.full((2, 5), 0.5))  # noqa: E731
+    with pytest.raises(verify_mod.VerificationError) as info:
+        verify_mod.verify_session("fp32", off, ref, [sample], stats)
+    row = info.value.report.rows[0]
+    assert row.max_abs == pytest.approx(1e-3) and not row.ok  # 2e-3 raw / std 2
+    assert verify_mod.verify_session("fp32", ref, ref, [sample], stats).ok
+
+
+def test_fp16_variant_keeps_normalisation_float32_and_stays_within_bounds(setup):
+    """The fp16 file has float32 I/O, fp16 weights, float32 normalisation/LayerNorm, and passes its bounds."""
+    model, config, stats, extra = load_checkpoint(setup["checkpoint"])
+    art = build_export(model, config, stats, extra, ExportOptions(precision="fp16", data_dir=setup["episodes"],
+                                                                  verify_frames=4, random_batches=1, quiet=True))
+    assert art.reports["fp16"].ok and art.metadata.export.precision == "fp16"
+    inits = {i.name: i.data_type for i in art.model.graph.initializer}
+    assert inits["top_input.scale"] == onnx.TensorProto.FLOAT
+    assert inits["action_output.std"] == onnx.TensorProto.FLOAT
+    assert sum(t == onnx.TensorProto.FLOAT16 for t in inits.values()) > 0.5 * len(inits)
+    assert len(art.kept_float32["LayerNormalization"]) == 8 and art.kept_float32["positional"]
+    types = {o.name: o.type.tensor_type.elem_type for o in art.model.graph.output}
+    assert types == {"actions": onnx.TensorProto.FLOAT, "completion": onnx.TensorProto.FLOAT}
+    path = setup["root"] / "fp16.onnx"
+    path.write_bytes(art.model.SerializeToString())
+    out = OnnxPolicy.load(path, CPU).predict(np.asarray(stats.state_mean), np.zeros((96, 96, 3), np.uint8),
+                                             np.zeros((96, 96, 3), np.uint8))
+    assert out.actions.dtype == np.float32 and np.all(np.isfinite(out.actions))
+
+
+def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup):
+    """The int8 file is QDQ-quantized, keeps LayerNorm/Softmax float and meets the held-out error bounds."""
+    model, config, stats, extra = load_checkpoint(setup["checkpoint"])
+    art = build_export(model, config, stats, extra,
+                       ExportOptions(precision="int8", data_dir=setup["episodes"], verify_frames=6,
+                                     calibration_frames=12, random_batches=1, quiet=True))
+    report = art.reports["int8"]
+    assert report.ok
+    rows = {(r.source, r.output): r for r in report.rows}
+    assert rows[("episodes", "actions(norm)")].mean_abs <= 0.02
+    assert rows[("episodes", "completion")].mean_abs <= 0.02
+    ops = {n.op_type for n in art.model.graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear", "LayerNormalization", "Softmax"} <= ops
+    path = setup["root"] / "int8.onnx"
+    path.write_bytes(art.model.SerializeToString())
+    policy = OnnxPolicy.load(path, CPU)
+    assert policy.model_metadata.export.precision == "int8"
+
+
+def test_int8_without_episode_frames_is_refused(setup):
+    """int8 needs calibration frames: without --data it is a ConfigError naming `data`."""
+    model, config, stats, extra = load_checkpoint(setup["checkpoint"])
+    with pytest.raises(ConfigError, match="data"):
+        build_export(model, config, stats, extra, ExportOptions(precision="int8", quiet=True))

@@ -1,0 +1,93 @@
+"""The training loop: overfitting a few episodes, best/last checkpoints, TensorBoard scalars, resume."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from vitac.train.checkpoint import CheckpointError, load_checkpoint
+from vitac.train.trainer import Trainer
+
+from train_fixtures import synthetic_data, tiny_config  # noqa: F401 - fixture
+
+NO_JITTER = {"data.augment.brightness": 0.0, "data.augment.contrast": 0.0, "data.augment.gamma": 0.0}
+
+
+def test_overfits_a_few_episodes(synthetic_data, tmp_path):
+    """On 4 synthetic episodes the total loss and the centre (action) loss both fall at least 10x."""
+    cfg = tiny_config(epochs=45, batch_size=8, **{"optim.lr": 1e-3, "optim.lr_backbone": 1e-3,
+                                                  "optim.warmup_steps": 0, "data.samples_per_episode": 8,
+                                                  "data.val_fraction": 0.0, **NO_JITTER})
+    trainer = Trainer(cfg, synthetic_data, tmp_path / "run", progress=False)
+    history = trainer.fit()
+    trainer.close()
+    first, last = history[0].train, history[-1].train
+    assert first["total"] / last["total"] >= 10, (first, last)
+    assert first["center"] / last["center"] >= 10, (first, last)
+    assert last["task"] < first["task"]
+
+
+def test_writes_best_last_history_and_every_scalar(synthetic_data, tmp_path):
+    """A run leaves best/last checkpoints, config.json, history.jsonl and TensorBoard tags for every term."""
+    out = tmp_path / "run"
+    trainer = Trainer(tiny_config(epochs=2), synthetic_data, out, progress=False)
+    trainer.fit()
+    trainer.close()
+    for name in ("best", "last"):
+        assert (out / "checkpoints" / name / "model.safetensors").is_file()
+    assert (out / "checkpoints" / "last" / "training_state.pt").is_file()
+    assert json.loads((out / "config.json").read_text())["epochs"] == 2
+    lines = (out / "history.jsonl").read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in lines] == [1, 2]
+    _, _, _, extra = load_checkpoint(out / "checkpoints" / "best")
+    assert extra["val_loss"] is not None and extra["backbone_init"] == "random"
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(out / "tensorboard"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for split in ("train", "val"):
+        for term in ("total", "center", "kl", "task", "l1"):
+            assert f"{split}/{term}" in tags
+    assert {"lr/head", "lr/backbone", "step/total"} <= tags
+
+
+def test_best_checkpoint_has_the_lowest_validation_loss(synthetic_data, tmp_path):
+    """best/ holds the epoch whose validation loss was lowest."""
+    out = tmp_path / "run"
+    trainer = Trainer(tiny_config(epochs=4), synthetic_data, out, progress=False)
+    history = trainer.fit()
+    trainer.close()
+    best_epoch = min(history, key=lambda r: r.val["total"]).epoch
+    _, _, _, extra = load_checkpoint(out / "checkpoints" / "best")
+    assert extra["epoch"] == best_epoch
+
+
+def test_resume_continues_where_it_stopped(synthetic_data, tmp_path):
+    """Resuming a 2-epoch run to 3 epochs continues at epoch 2 with the saved weights and optimiser."""
+    out = tmp_path / "run"
+    cfg = tiny_config(epochs=2)
+    t = Trainer(cfg, synthetic_data, out, progress=False)
+    t.fit()
+    weights = {k: v.clone() for k, v in t.model.state_dict().items()}
+    steps = t.step
+    t.close()
+    cfg3 = tiny_config(epochs=3)
+    r = Trainer(cfg3, synthetic_data, out, resume=True, progress=False)
+    assert r.epoch == 2 and r.step == steps
+    assert all(torch.equal(weights[k], v) for k, v in r.model.state_dict().items())
+    assert len(r.optimizer.state) > 0
+    history = r.fit()
+    r.close()
+    assert [h.epoch for h in history] == [1, 2, 3]
+
+
+def test_resume_with_a_different_model_is_refused(synthetic_data, tmp_path):
+    """Resuming with another policy config fails naming the differing key."""
+    out = tmp_path / "run"
+    t = Trainer(tiny_config(epochs=1), synthetic_data, out, progress=False)
+    t.fit()
+    t.close()
+    with pytest.raises(CheckpointError, match="policy.d_model"):
+        Trainer(tiny_config(epochs=2, **{"policy.d_model": 64}), synthetic_data, out, resume=True, progress=False)
