@@ -158,7 +158,7 @@ def _n_steps(options: ExportOptions) -> int:
 
 def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, Any],
                  options: ExportOptions | None = None, source: str | None = None,
-                 steps: Steps | None = None) -> ExportArtifact:
+                 steps: Steps | None = None, traced: Any = None) -> ExportArtifact:
     """Export, verify and describe one model (steps 2-7 of the module docstring, minus writing).
 
     Args:
@@ -168,6 +168,8 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
         extra: the checkpoint's extra dict (``preprocessing``, ``train_config``, ``dataset_fingerprint``...).
         options: see :class:`ExportOptions`.
         source: the checkpoint path (recorded in the metadata).
+        traced: an fp32 ``onnx.ModelProto`` already traced from this very model (skips step 3;
+            for deriving several variants from one trace).
 
     Raises:
         VerificationError: a variant disagrees with PyTorch past its bounds.
@@ -201,8 +203,10 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
         example = (torch.from_numpy(random_samples(1, 2, shapes, stats_np, options.seed)[0].state),
                    torch.randint(0, 256, (2, *shapes["top"]), dtype=torch.uint8, generator=gen),
                    torch.randint(0, 256, (2, *shapes["tactile"]), dtype=torch.uint8, generator=gen))
-    with steps(f"trace to ONNX ({options.exporter}, opset {OPSET}, IR {IR_VERSION}, dynamic batch)"):
-        fp32 = export_onnx(wrapper, example, exporter=options.exporter)
+    with steps(f"trace to ONNX ({options.exporter}, opset {OPSET}, IR {IR_VERSION}, dynamic batch)"
+               + (" (given)" if traced is not None else "")):
+        fp32 = (export_onnx(wrapper, example, exporter=options.exporter) if traced is None
+                else type(traced).FromString(traced.SerializeToString()))  # a copy: metadata is attached to it
 
     def describe(precision: str, verification: dict | None) -> ModelMetadata:
         return build_metadata(policy_config=pc, train_config=dict(extra.get("train_config") or {}),

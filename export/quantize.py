@@ -6,10 +6,12 @@ than fp32. Choices:
 
 - QDQ format, activations uint8 (asymmetric), weights int8 per output channel (U8S8: the
   fast path of onnxruntime's MLAS kernels on x86 and Arm);
-- only ``Conv``, ``MatMul`` and ``Gemm`` are quantized (the ~57 GFLOP of the paper model are
-  all there); everything else stays float: the input normalisation and the action
-  de-normalisation (raw units), ``LayerNormalization``, ``Softmax``, the positional
-  additions, the residual ``Add``s and the completion ``Sigmoid``;
+- only ``Conv``, ``MatMul`` and ``Gemm`` with a weight operand are quantized (the ~57 GFLOP
+  of the paper model are almost all there); everything else stays float: the input
+  normalisation and the action de-normalisation (raw units), ``LayerNormalization``,
+  ``Softmax``, the attention products ``Q K^T`` and ``A V`` (activation x activation, a small
+  share of the FLOPs and the largest int8 error source after the convolutions), the
+  positional additions, the residual ``Add``s and the completion ``Sigmoid``;
 - MinMax calibration over frames from episode files (preprocessed like the runtime does),
   computed in groups of :data:`CALIBRATION_GROUP` frames to bound memory (the augmented
   graph returns every activation; at 480x480 one frame's are ~1 GB).
@@ -84,6 +86,9 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
     # when the frame count is a multiple of it: pick a group size that leaves a remainder.
     group = next((g for g in (CALIBRATION_GROUP, 3, 5, 7, 6, 2) if len(calibration) % g), None)
     keep = float32_nodes(model)
+    weights = {i.name for i in model.graph.initializer}
+    keep["attention"] = [n.name for n in model.graph.node  # activation x activation (Q K^T, A V)
+                         if n.op_type == "MatMul" and not any(i in weights for i in n.input)]
     exclude = sorted({n for names in keep.values() for n in names})
     n_quant = sum(1 for n in model.graph.node if n.op_type in QUANTIZED_OPS and n.name not in exclude)
     with tempfile.TemporaryDirectory(prefix="vitac-int8-") as tmp:

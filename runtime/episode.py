@@ -606,7 +606,7 @@ def _frame_datasets(f: h5py.File) -> dict[str, h5py.Dataset]:
     return out
 
 
-def _open_h5(path: Path, mode: str, locking: bool = True) -> h5py.File:
+def _open_h5(path: Path, mode: str, locking: bool | None = None) -> h5py.File:
     if not path.exists():
         raise EpisodeError(path, "does not exist")
     if not path.is_file():
@@ -615,9 +615,9 @@ def _open_h5(path: Path, mode: str, locking: bool = True) -> h5py.File:
         raise EpisodeError(path, "is not an HDF5 file")
     try:
         try:
-            return h5py.File(path, mode, locking=locking)
+            return h5py.File(path, mode, locking=locking)  # None = HDF5's default locking
         except OSError as exc:
-            if locking or "locking flag" not in str(exc):
+            if locking is not False or "flag values don't match" not in str(exc):
                 raise
             return h5py.File(path, mode)  # this process holds it open with locking (its own writer)
     except OSError as exc:
@@ -730,7 +730,7 @@ class Episode:
         """
         path = Path(path)
         # a partial may be a live recording: read it without HDF5's file lock (best effort)
-        f = _open_h5(path, "r", locking=not allow_partial)
+        f = _open_h5(path, "r", locking=False if allow_partial else None)
         try:
             _check_schema(f, path)
             complete = bool(f.attrs.get("complete", False))

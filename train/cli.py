@@ -7,7 +7,7 @@ Examples::
     vitac train --data demos/ --config small --out runs/no_tactile --ablation no_tactile
     vitac train --data demos/ --config small --out runs/sim --set policy.chunk_size=60 --set optim.lr=1e-4
     vitac train --data demos/ --out runs/sim --resume --epochs 600        # continue a run
-    torchrun --nproc_per_node 2 -m vitac.cli train --data demos/ --config small --out runs/ddp
+    torchrun --nproc_per_node 2 -m vitac train --data demos/ --config small --out runs/ddp
 
 ``--set KEY=VALUE`` takes a dotted TrainConfig key and a YAML value. ``--resume`` without
 ``--config`` continues with the run's own ``config.json``.

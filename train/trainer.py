@@ -240,9 +240,12 @@ class Trainer:
                                     fixed_seed=config.seed + 1, **common) if self.val_episodes else None
         self.train_sampler = torch.utils.data.DistributedSampler(
             self.train_set, num_replicas=self.dist.world_size, rank=self.dist.rank, shuffle=True, seed=config.seed)
+        # Drop a ragged last batch (a batch of one breaks BatchNorm, and small batches are noisy)
+        # unless a rank's share is smaller than one batch.
+        drop_last = len(self.train_sampler) >= config.batch_size
         self.train_loader = torch.utils.data.DataLoader(
             self.train_set, batch_size=config.batch_size, sampler=self.train_sampler, num_workers=d.num_workers,
-            pin_memory=self.device.type == "cuda", persistent_workers=d.num_workers > 0)
+            pin_memory=self.device.type == "cuda", persistent_workers=d.num_workers > 0, drop_last=drop_last)
         self.val_loader = None
         if self.val_set is not None:
             sampler = torch.utils.data.DistributedSampler(self.val_set, num_replicas=self.dist.world_size,

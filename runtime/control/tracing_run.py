@@ -43,6 +43,7 @@ from vitac.runtime.control.streaming import JointStreamer
 from vitac.runtime.errors import VitacError
 from vitac.runtime.policy_base import Policy
 from vitac.runtime.spaces import cartesian_vector, joint_vector
+from vitac.runtime.transforms import canonical_quaternion
 
 __all__ = ["TracingRun", "RunSummary"]
 
@@ -428,7 +429,14 @@ class TracingRun:
         q = np.asarray(state.joint_positions, float)
         grip = np.asarray(state.gripper, float)
         grip = np.where(np.isfinite(grip), grip, 0.0)
-        action = sa.action if sa is not None else state_vec
+        action = np.asarray(sa.action if sa is not None else state_vec, float).copy()
+        if self.policy.state_space == "cartesian":  # recorded as executed: quaternions renormalised
+            for off in (3, 10):
+                q = action[off:off + 4]
+                if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6:
+                    action[off:off + 4] = canonical_quaternion(q)
+                else:
+                    action[off:off + 4] = state_vec[off:off + 4]
         preds = {"completion": np.nan if sa is None else sa.completion,
                  "chunk_serial": np.nan if sa is None else sa.chunk.serial,
                  "chunk_index": np.nan if sa is None else sa.index,

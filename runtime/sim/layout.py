@@ -79,8 +79,9 @@ def sample_layout(preset: ObjectPreset, config: SimConfig, rng: np.random.Genera
     # Heap: a smooth random walk whose heading is pulled back toward a seeded centre, so the
     # untraced part lies crumpled ("stacked") within a few heap_spread of it.
     x0, x1, y0, y1 = config.pad_rect_m
-    along = 0.5 * preset.length_m
-    centre = p0[:2] + along * direction[:2] + rng.uniform(-1, 1, 2) * 0.5 * config.heap_spread_m
+    along = 0.55 * preset.length_m
+    beyond = np.array([config.heap_beyond_m, 0.0])  # on the far side of the grippers' path
+    centre = p0[:2] + along * direction[:2] + beyond + rng.uniform(-1, 1, 2) * 0.5 * config.heap_spread_m
     centre = np.clip(centre, [x0 + 0.06, y0 + 0.06], [x1 - 0.06, y1 - 0.06])
     spread = config.heap_spread_m * (1.0 + 1.5 * preset.fabric_width_m)
     n = max(8, int(math.ceil(preset.length_m / HEAP_STEP_M)) + 1)

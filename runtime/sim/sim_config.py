@@ -59,6 +59,8 @@ class SimConfig(ConfigModel):
             finger (along the pad's ``v``) [m].
         pad_rect_m: the black table pad ``(x_min, x_max, y_min, y_max)`` [m].
         heap_spread_m: radius scale of the crumpled heap of the untraced part [m].
+        heap_beyond_m: the heap's centre lies this far beyond the grippers' path along
+            world ``x`` (away from the robot, where the top camera sees it) [m].
 
     Mechanics:
         slack_tolerance_m: moving back toward ``p_0`` by more than this slackens the traced
@@ -107,7 +109,8 @@ class SimConfig(ConfigModel):
     start_arc_length_m: float = Field(0.06, gt=0.02, le=0.2)
     start_offset_max_m: float = Field(0.002, ge=0, le=0.01)
     pad_rect_m: tuple[float, float, float, float] = (0.18, 0.62, -0.40, 0.26)
-    heap_spread_m: float = Field(0.06, gt=0, le=0.3)
+    heap_spread_m: float = Field(0.08, gt=0, le=0.3)
+    heap_beyond_m: float = Field(0.08, ge=-0.3, le=0.3)
 
     slack_tolerance_m: float = Field(0.001, ge=0, le=0.05)
     drift_gain_m2_kg: float = Field(0.12, ge=0, le=10.0)

@@ -32,7 +32,7 @@ def setup(tmp_path_factory):
     """A small random-init checkpoint inside a run directory, and 3 synthetic episodes."""
     root = tmp_path_factory.mktemp("export")
     episodes = root / "episodes"
-    write_synthetic_episodes(episodes, n_episodes=3, n_frames=8, seed=0)
+    write_synthetic_episodes(episodes, n_episodes=4, n_frames=8, seed=0)
     torch.manual_seed(0)
     cfg = preset("small")
     model = ViTacACT(cfg.policy).eval()
@@ -159,11 +159,12 @@ def test_verify_reports_errors_of_a_perturbed_graph():
     assert verify_mod.verify_session("fp32", ref, ref, [sample], stats).ok
 
 
-def test_fp16_variant_keeps_normalisation_float32_and_stays_within_bounds(setup):
+def test_fp16_variant_keeps_normalisation_float32_and_stays_within_bounds(setup, exported):
     """The fp16 file has float32 I/O, fp16 weights, float32 normalisation/LayerNorm, and passes its bounds."""
     model, config, stats, extra = load_checkpoint(setup["checkpoint"])
     art = build_export(model, config, stats, extra, ExportOptions(precision="fp16", data_dir=setup["episodes"],
-                                                                  verify_frames=4, random_batches=1, quiet=True))
+                                                                  verify_frames=4, random_batches=1, quiet=True),
+                       traced=onnx.load(str(exported)))
     assert art.reports["fp16"].ok and art.metadata.export.precision == "fp16"
     inits = {i.name: i.data_type for i in art.model.graph.initializer}
     assert inits["top_input.scale"] == onnx.TensorProto.FLOAT
@@ -179,12 +180,13 @@ def test_fp16_variant_keeps_normalisation_float32_and_stays_within_bounds(setup)
     assert out.actions.dtype == np.float32 and np.all(np.isfinite(out.actions))
 
 
-def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup):
+def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup, exported):
     """The int8 file is QDQ-quantized, keeps LayerNorm/Softmax float and meets the held-out error bounds."""
     model, config, stats, extra = load_checkpoint(setup["checkpoint"])
     art = build_export(model, config, stats, extra,
-                       ExportOptions(precision="int8", data_dir=setup["episodes"], verify_frames=6,
-                                     calibration_frames=12, random_batches=1, quiet=True))
+                       ExportOptions(precision="int8", data_dir=setup["episodes"], verify_frames=8,
+                                     calibration_frames=24, random_batches=1, quiet=True),
+                       traced=onnx.load(str(exported)))
     report = art.reports["int8"]
     assert report.ok
     rows = {(r.source, r.output): r for r in report.rows}

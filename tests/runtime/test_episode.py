@@ -373,7 +373,7 @@ time.sleep(60)
 
 
 def test_killed_writer_leaves_recoverable_partial(tmp_path):
-    """A writer process killed with SIGKILL leaves no final file and a .partial that recovers its flushed frames."""
+    """A live recording reads with allow_partial; after SIGKILL its .partial recovers the flushed frames."""
     import signal
     import subprocess
     import sys
@@ -382,6 +382,10 @@ def test_killed_writer_leaves_recoverable_partial(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", CRASHING_WRITER, str(path)], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
+        with pytest.raises(EpisodeError, match="another process|closing mark"):
+            Episode.open(partial_path(path))
+        with Episode.open(partial_path(path), allow_partial=True) as live:  # a recording in progress
+            assert len(live) == 10
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)

@@ -19,7 +19,7 @@ def test_two_process_gloo_run_keeps_replicas_in_sync(synthetic_data, tmp_path):
     """torchrun --nproc_per_node 2 runs the unchanged CLI; both ranks end with identical weights."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--standalone",
-           "-m", "vitac.cli", "train", "--data", str(synthetic_data), "--out", str(out), "--config", "small",
+           "-m", "vitac", "train", "--data", str(synthetic_data), "--out", str(out), "--config", "small",
            "--epochs", "2", "--batch-size", "2", "--no-progress"]
     for item in TINY:
         cmd += ["--set", item]
@@ -31,5 +31,5 @@ def test_two_process_gloo_run_keeps_replicas_in_sync(synthetic_data, tmp_path):
     assert "world size 2" in log
     _, _, _, extra = load_checkpoint(out / "checkpoints" / "last")
     assert extra["epoch"] == 2
-    # 3 training episodes x 2 starts = 6 samples per epoch, 3 per rank at batch 2 -> 2 steps per epoch
-    assert extra["step"] == 4
+    # 3 training episodes x 2 starts = 6 samples per epoch, 3 per rank, full batches of 2 -> 1 step per epoch
+    assert extra["step"] == 2

@@ -1,0 +1,149 @@
+"""``vitac bench contact``: tactile contact extraction time per frame, its accuracy, and the codec study.
+
+Timing: :meth:`ContactExtractor.extract` on synthetic GelSight-like frames
+(:mod:`vitac.runtime.benches.synthetic_tactile`: random bands and blobs, both polarities,
+markers, texture, noise; 32 distinct frames cycled, 8 with ``--quick``) at 480 x 480 without a reference frame
+(the default, illumination estimated per frame) and with one, and at 240 and 96 px.
+OpenCV runs single-threaded (``cv2.setNumThreads(1)``, restored afterwards): the figure is
+per core, as on a robot computer that runs other work beside it. Target: 0.5 ms median at
+480 px.
+
+Baseline, measured in this run: the paper's pipeline taken literally (grayscale, fixed
+threshold, Gaussian filter, contours, largest contour, ``cv2.fitEllipse``) at full 480 px
+resolution, single-threaded, on the same frames with the same reference-frame subtraction
+available to it; ``speedup_480`` is its median over ours (unit ``x``).
+
+Accuracy: contact error [px] against the generator's truth on fresh random frames, without
+and with a reference frame (median, p99, and the fraction within 2 px). Unless ``--quick``,
+the tactile rows of the codec study (:mod:`vitac.runtime.benches.codecs`, synthetic frames
+only here) follow: kB per frame and contact shift after lossy coding.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import cv2
+import numpy as np
+
+from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise, time_calls
+from vitac.runtime.benches.synthetic_tactile import random_scene, render_reference, render_tactile
+from vitac.runtime.contact import ContactConfig, ContactExtractor
+
+__all__ = ["run", "paper_pipeline_full_resolution"]
+
+
+def paper_pipeline_full_resolution(tactile: np.ndarray, reference: np.ndarray | None = None,
+                                   threshold: float = 15.0, sigma_px: float = 6.0) -> tuple[float, float] | None:
+    """The baseline: paper IV-C's steps at full resolution, no downscaling, ``(u, v)`` or None."""
+    grey = cv2.cvtColor(tactile, cv2.COLOR_RGB2GRAY)
+    if reference is not None:
+        grey = cv2.absdiff(grey, cv2.cvtColor(reference, cv2.COLOR_RGB2GRAY))
+    _, mask = cv2.threshold(grey, threshold, 255, cv2.THRESH_BINARY)
+    k = 2 * int(math.ceil(3 * sigma_px)) + 1
+    mask = cv2.GaussianBlur(mask, (k, k), sigma_px)
+    _, mask = cv2.threshold(mask, 127, 255, cv2.THRESH_BINARY)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    c = max(contours, key=cv2.contourArea)
+    if len(c) < 5:
+        return None
+    (u, v), _, _ = cv2.fitEllipse(c)
+    return u, v
+
+
+def _frames(n: int, size: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    imgs, refs = [], []
+    for _ in range(n):
+        scene = random_scene(rng, 480)
+        img, _ = render_tactile(scene)
+        ref = render_reference(scene)
+        if size != 480:
+            img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+            ref = cv2.resize(ref, (size, size), interpolation=cv2.INTER_AREA)
+        imgs.append(img)
+        refs.append(ref)
+    return imgs, refs
+
+
+def _cycled(fn, frames: list) -> callable:
+    state = {"i": 0}
+
+    def call():
+        k = state["i"] % len(frames)
+        state["i"] += 1
+        return fn(k)
+    return call
+
+
+def _accuracy(n: int, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    errs: dict[str, list[float]] = {"no_reference": [], "reference": []}
+    for _ in range(n):
+        scene = random_scene(rng, 480)
+        img, truth = render_tactile(scene)
+        for key, ex in (("no_reference", ContactExtractor()), ("reference", ContactExtractor(reference=render_reference(scene)))):
+            c = ex.extract(img)
+            errs[key].append(math.inf if c is None else math.hypot(c.u - truth.u, c.v - truth.v))
+    out = []
+    for key, e in errs.items():
+        a = np.asarray(e)
+        out.append(summarise(f"error_480_{key}", a[np.isfinite(a)], "px", missed=int(np.sum(~np.isfinite(a)))))
+        out.append(figure(f"within_2px_480_{key}", float(np.mean(a <= 2.0)), "fraction", n=int(a.size)))
+    return out
+
+
+def run(options: BenchOptions) -> BenchReport:
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return _run(options)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _run(options: BenchOptions) -> BenchReport:
+    cfg = ContactConfig()
+    n = options.n(2000, 200)
+    warmup = 50
+    n_frames = 8 if options.quick else 32
+    report = BenchReport("contact", config={
+        "opencv_threads": 1, "opencv": cv2.__version__, "frames": f"{n_frames} synthetic GelSight-like frames, cycled",
+        "contact_config": cfg.model_dump(mode="json"), "repeats": n, "warmup": warmup})
+    print("[bench contact] rendering frames ...", file=sys.stderr, flush=True)
+    imgs480, refs480 = _frames(n_frames, 480, seed=1)
+
+    ex = ContactExtractor(cfg)
+    report.results.append(summarise("extract_480", time_calls(_cycled(lambda k: ex.extract(imgs480[k]), imgs480), n, warmup),
+                                    "ms", reference=False))
+    # with a reference frame: one extractor per frame (as a sensor with its own reference)
+    exs = [ContactExtractor(cfg, reference=r) for r in refs480]
+    report.results.append(summarise("extract_480_reference",
+                                    time_calls(_cycled(lambda k: exs[k].extract(imgs480[k]), imgs480), n, warmup),
+                                    "ms", reference=True))
+    for size in (240, 96):
+        imgs, _ = _frames(n_frames, size, seed=1)
+        exs_size = ContactExtractor(cfg)
+        report.results.append(summarise(f"extract_{size}",
+                                        time_calls(_cycled(lambda k, im=imgs: exs_size.extract(im[k]), imgs), n, warmup),
+                                        "ms", reference=False))
+    base = time_calls(_cycled(lambda k: paper_pipeline_full_resolution(imgs480[k], refs480[k]), imgs480),
+                      max(20 if options.quick else 100, n // 4), 5)
+    report.baselines.append(summarise("paper_pipeline_full_resolution_480", base, "ms", source="measured in this run"))
+    report.results.append(figure("speedup_480", float(np.median(base)) / report.results[1]["median"], "x",
+                                 note="baseline median / extract_480_reference median (both with a reference frame)"))
+    print("[bench contact] accuracy ...", file=sys.stderr, flush=True)
+    report.results.extend(_accuracy(16 if options.quick else 200, seed=2))
+    if not options.quick:
+        from vitac.runtime.benches.codecs import measure_codecs
+        print("[bench contact] codecs ...", file=sys.stderr, flush=True)
+        for row in measure_codecs(n_tactile=40, n_top=0, sim=False):
+            if row["frames"] != "synthetic tactile":
+                continue
+            name = row["codec"]
+            report.results.append(figure(f"tactile_{name}_size", row["kB_per_frame"], "kB", n=row["n"]))
+            report.results.append(figure(f"tactile_{name}_shift_max", row["shift_px_max"], "px", n=row["n"],
+                                         median_shift_px=row["shift_px_median"], detection_flips=row["detection_flips"]))
+    return report

@@ -1,0 +1,126 @@
+"""The evaluation figure (after the paper's Fig. 6): success rates with Wilson 95 % bars, completion, time.
+
+Three panels, one bar per group (an object for ``vitac eval``, a variant for ``make ablation``):
+
+1. success rate with its Wilson 95 % interval as the error bar (paper Tables I-III);
+2. completion ratio ``||p_T - p_0|| / L`` (paper IV-D), mean ± sd over all trials;
+3. success time [s], mean ± sd over the successful trials (paper Fig. 6 shows it beside
+   the completion ratio).
+
+matplotlib is not a runtime dependency (the robot computer does not need it): it is
+imported lazily and a missing install raises :class:`PlotUnavailable` saying
+``pip install matplotlib``. The figure is written atomically (temporary name, then rename).
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from vitac.runtime.errors import InputError, VitacError
+
+__all__ = ["PlotUnavailable", "plot_outcomes", "groups_from_table"]
+
+
+class PlotUnavailable(VitacError):
+    """matplotlib is not installed."""
+
+    def __init__(self, detail: str = ""):
+        super().__init__("plotting needs matplotlib, which this install lacks: pip install matplotlib"
+                         + (f" ({detail})" if detail else ""))
+
+
+def groups_from_table(table: Mapping[str, Any], include_overall: bool = True) -> dict[str, Mapping[str, Any]]:
+    """``{object: summary}`` of an outcome table, with ``overall`` last when there are several objects."""
+    groups = dict(table["objects"])
+    if include_overall and len(groups) > 1:
+        groups["overall"] = table["overall"]
+    return groups
+
+
+def _value(summary: Mapping[str, Any], key: str) -> float:
+    v = summary.get(key)
+    return float("nan") if v is None else float(v)
+
+
+def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, title: str | None = None) -> Path:
+    """Write the three-panel figure of ``groups`` (name -> outcome-table summary) to ``path``.
+
+    Args:
+        groups: ordered name -> summary with ``n``, ``success_rate``, ``success_interval``,
+            ``completion_ratio_mean``/``_sd``, ``success_time_mean_s``/``_sd_s``
+            (:func:`vitac.runtime.outcome.outcome_table` entries).
+        path: output image; the format follows the suffix (``.png``, ``.pdf``, ``.svg``).
+        title: figure title.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        PlotUnavailable: matplotlib is missing.
+        InputError: no groups, or a summary lacks a key.
+    """
+    if not groups:
+        raise InputError("groups", "at least one object or variant to plot", "none")
+    for name, s in groups.items():
+        missing = [k for k in ("n", "success_rate", "success_interval", "completion_ratio_mean") if k not in s]
+        if missing:
+            raise InputError(f"groups[{name!r}]", "an outcome-table summary", f"missing {missing}")
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise PlotUnavailable(str(exc)) from None
+
+    path = Path(path)
+    names = list(groups)
+    x = list(range(len(names)))
+    rate = [100 * _value(groups[n], "success_rate") for n in names]
+    lo = [100 * float(groups[n]["success_interval"][0]) for n in names]
+    hi = [100 * float(groups[n]["success_interval"][1]) for n in names]
+    rate_err = [[max(0.0, r - a) if r == r else 0.0 for r, a in zip(rate, lo)],
+                [max(0.0, b - r) if r == r else 0.0 for r, b in zip(rate, hi)]]
+    cr = [_value(groups[n], "completion_ratio_mean") for n in names]
+    cr_sd = [0.0 if groups[n].get("completion_ratio_sd") is None else float(groups[n]["completion_ratio_sd"])
+             for n in names]
+    st = [_value(groups[n], "success_time_mean_s") for n in names]
+    st_sd = [0.0 if groups[n].get("success_time_sd_s") is None else float(groups[n]["success_time_sd_s"])
+             for n in names]
+    colours = ["#4c72b0" if n != "overall" else "#55a868" for n in names]
+
+    width = max(7.5, 1.1 * len(names) + 3.0)
+    fig, axes = plt.subplots(1, 3, figsize=(width, 3.6), constrained_layout=True)
+    ax = axes[0]
+    ax.bar(x, rate, color=colours, yerr=rate_err, capsize=4, ecolor="black")
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success rate [%]")
+    ax.set_title("success (Wilson 95 % CI)")
+    for xi, r, n in zip(x, rate, names):
+        if r == r:
+            ax.text(xi, 2, f"n={groups[n]['n']}", ha="center", va="bottom", fontsize=7, color="white")
+    ax = axes[1]
+    ax.bar(x, cr, color=colours, yerr=cr_sd, capsize=4, ecolor="black")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel(r"completion ratio $\|p_T - p_0\| / L$")
+    ax.set_title("completion ratio (mean ± sd)")
+    ax = axes[2]
+    ax.bar(x, st, color=colours, yerr=st_sd, capsize=4, ecolor="black")
+    ax.set_ylabel("success time [s]")
+    ax.set_title("success time (mean ± sd)")
+    for ax in axes:
+        ax.set_xticks(x)
+        ax.set_xticklabels(names, rotation=30, ha="right")
+        ax.grid(axis="y", alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=120)
+    finally:
+        plt.close(fig)
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,41 @@
+"""The loop with an exported ``small`` ONNX model: it runs, stops and records (and preprocessing is applied)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from control_fixtures import IMAGE
+from small_model import export_small_model
+
+from vitac.runtime.control import ControllerState, TraceParams, build_sim_controller
+from vitac.runtime.episode import Episode
+
+pytest.importorskip("torch", reason="exporting the test model needs the [train] extra")
+
+
+@pytest.fixture(scope="module")
+def small_onnx(tmp_path_factory):
+    """A small random-init model exported to ONNX, centred on the cable scene's start state."""
+    root = tmp_path_factory.mktemp("onnx")
+    probe = build_sim_controller("cable", policy="expert", episodes_dir=root / "probe", realtime=False,
+                                 image_size=IMAGE)
+    state = probe.plant.robot.read_state()
+    start = np.concatenate([probe.kin.ee_pose(state.joint_positions), state.gripper])
+    probe.close()
+    return export_small_model(root / "small.onnx", start)
+
+
+def test_exported_small_model_runs_stops_and_records(tmp_path, small_onnx):
+    """OnnxPolicy in the loop: inference on preprocessed frames, a controlled stop, an episode with predictions."""
+    c = build_sim_controller("cable", model=small_onnx, episodes_dir=tmp_path, realtime=False, image_size=IMAGE,
+                             config={"sim_inference_latency_s": 0.1}, onnx_config={"providers": ["cpu"],
+                                                                                    "warmup_runs": 1})
+    assert c.model_metadata()["chunk_size"] == c.policy.chunk_size
+    s = c.run_episode(TraceParams(max_duration_s=2.0), timeout=120)
+    assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED), s.fault
+    ep = Episode.open(s.path)
+    assert len(ep) == s.steps + (s.state == ControllerState.COMPLETED)
+    assert ep.meta.extra["model"]["chunk_size"] == c.policy.chunk_size
+    assert np.all(np.isfinite(ep.action)) and ep.outcome["stop_reason"] == s.stop_reason
+    assert s.timing["inference_ms_median"] > 0 and s.timing["starved_steps"] == 0
+    assert ep.images("top").shape[1:] == (IMAGE, IMAGE, 3)  # raw frames recorded, not the model's input size
+    c.close()
