@@ -5,7 +5,7 @@ RUNTIME_VENV := .venv-runtime
 # CPU build on these machines' local disk; a different spec may pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: test demo setup setup-runtime system-deps sim-model clean
+.PHONY: test demo setup setup-runtime system-deps sim-model ablation clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,13 @@ test: $(VENV)/.installed system-deps
 
 demo: $(RUNTIME_VENV)/.installed
 	$(RUNTIME_VENV)/bin/python -m vitac.demo
+
+# The paper's Table I ablation in simulation (train/ablation.py): six variants trained on the
+# same sim demonstrations, each evaluated with 100 trials. Hours on a CPU; a reduced run:
+#   make ablation ABLATION_ARGS="--episodes 6 --epochs 20 --trials 5 --image-size 64"
+ABLATION_ARGS ?=
+ablation: $(VENV)/.installed
+	$(VENV)/bin/python -m vitac.train.ablation --out ablation $(ABLATION_ARGS)
 
 clean:
 	rm -rf $(VENV) $(RUNTIME_VENV) build dist *.egg-info

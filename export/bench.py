@@ -49,10 +49,9 @@ def _log(text: str) -> None:
 
 def model_flops(wrapper: Any, inputs: tuple) -> dict[str, float]:
     """FLOPs of one inference (``torch.utils.flop_counter``): total, convolutions, the rest [GFLOP]."""
-    import torch
     from torch.utils.flop_counter import FlopCounterMode
 
-    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False) as counter:  # not under no_grad: its module hooks need autograd
         wrapper(*inputs)
     per_op = {str(k): v for k, v in counter.get_flop_counts().get("Global", {}).items()}
     total = sum(per_op.values())
@@ -60,13 +59,28 @@ def model_flops(wrapper: Any, inputs: tuple) -> dict[str, float]:
     return {"total": total / 1e9, "conv": conv / 1e9, "linear_attention": (total - conv) / 1e9}
 
 
-def gemm_gflops(n: int = 1536, repeats: int = 5) -> float:
-    """This machine's fp32 GEMM rate [GFLOP/s] (numpy's BLAS, all cores), best of ``repeats``."""
+def gemm_gflops(n: int = 2048, repeats: int = 5) -> dict[str, float]:
+    """This machine's fp32 GEMM rate [GFLOP/s], best of ``repeats``, by library (all cores).
+
+    ``onnxruntime`` (an ``n x n`` MatMul graph: the kernels the model runs on) and ``torch``
+    (``torch.mm``, oneDNN/MKL); the ceiling uses the faster of the two.
+    """
+    import onnxruntime as ort
+    import torch
+    from onnx import TensorProto, helper
+
     rng = np.random.default_rng(0)
     a = rng.standard_normal((n, n), dtype=np.float32)
     b = rng.standard_normal((n, n), dtype=np.float32)
-    times = time_calls(lambda: a @ b, repeats, warmup=2)
-    return 2 * n ** 3 / (min(times) / 1e3) / 1e9
+    spec = [helper.make_tensor_value_info(k, TensorProto.FLOAT, [n, n]) for k in ("a", "b", "c")]
+    graph = helper.make_graph([helper.make_node("MatMul", ["a", "b"], ["c"])], "gemm", spec[:2], spec[2:])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+    flop = 2 * n ** 3
+    return {"onnxruntime": flop / (min(time_calls(lambda: session.run(None, {"a": a, "b": b}), repeats, 2)) / 1e3) / 1e9,
+            "torch": flop / (min(time_calls(lambda: torch.mm(ta, tb), repeats, 2)) / 1e3) / 1e9}
 
 
 def profile_by_op(profile_file: str, runs: int) -> dict[str, float]:
@@ -159,11 +173,13 @@ def run(options: BenchOptions) -> BenchReport:
         t_in = (torch.from_numpy(frame[1][None]), torch.from_numpy(frame[2][None]), torch.from_numpy(frame[3][None]))
 
         flops = model_flops(wrapper, t_in)
-        gflops = gemm_gflops()
+        rates = gemm_gflops()
+        gflops = max(rates.values())
         ceiling_ms = flops["total"] / gflops * 1e3
         report.config.update(gflop=round(flops["total"], 2), gflop_conv=round(flops["conv"], 2),
                              gflop_linear_attention=round(flops["linear_attention"], 2))
-        report.results.append(figure("gemm_fp32_rate", gflops, "GFLOP/s"))
+        for lib, rate in rates.items():
+            report.results.append(figure(f"gemm_fp32_rate_{lib}", rate, "GFLOP/s", size=2048))
         report.results.append(figure("fp32_compute_ceiling", ceiling_ms, "ms"))
 
         _log("timing PyTorch eager")
@@ -212,14 +228,18 @@ def run(options: BenchOptions) -> BenchReport:
 
         _log(f"quantizing int8 (QDQ, {len(calibration)} calibration frames)")
         q = quantize_int8(art.model, calibration, reduce_range=not vnni)
-        int8_path = write_model(q.model, tmp / "int8.onnx")
         from vitac.export.frames import episode_samples
+        from vitac.export.metadata import attach_metadata
 
         rep = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
                              episode_samples(held_out), {k: np.asarray(getattr(stats, k)) for k in
                                                          ("state_mean", "state_std", "action_mean", "action_std")},
                              raise_on_failure=False)
         _log("int8 error on held-out frames:\n" + rep.table())
+        export_info = art.metadata.export.model_copy(update={"precision": "int8",
+                                                             "verification": {"int8": rep.to_dict()}})
+        attach_metadata(q.model, art.metadata.model_copy(update={"export": export_info}))
+        int8_path = write_model(q.model, tmp / "int8.onnx")
         for row in rep.rows:
             key = "actions_norm" if row.output.startswith("actions") else "completion"
             report.results.append(figure(f"int8_vs_torch_{key}_mean_abs", row.mean_abs, "normalised" if

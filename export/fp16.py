@@ -22,12 +22,14 @@ import dataclasses
 
 import onnx
 
+from vitac.export.wrapper import NORMALISATION_SCOPE
+
 __all__ = ["FP32_OPS", "NORMALISATION_PREFIXES", "Fp16Result", "float32_nodes", "convert_to_fp16"]
 
 #: Op types kept float32 in addition to onnxruntime's default block list.
 FP32_OPS = ("LayerNormalization", "Softmax")
 #: Initializer name prefixes of the wrapper's normalisation buffers (vitac.export.wrapper).
-NORMALISATION_PREFIXES = ("top_input.", "tactile_input.", "state_input.", "action_output.")
+NORMALISATION_PREFIXES = tuple(f"{scope}." for scope in NORMALISATION_SCOPE)
 
 
 @dataclasses.dataclass

@@ -15,6 +15,7 @@ Build apart from run: :func:`build_export` produces an inspectable :class:`Expor
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 import tempfile
@@ -248,6 +249,13 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
         with steps(f"quantize to int8 (QDQ, calibrated on {len(calibration)} episode frames)"):
             res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range)
             final, kept = res.model, res.kept_float
+    if options.precision != "fp32":
+        import onnx
+
+        try:
+            onnx.checker.check_model(final)
+        except Exception as exc:
+            raise ModelError(f"the {options.precision} graph fails the ONNX checker: {exc}") from exc
     if options.precision != "fp32" and options.verify:
         with steps(f"verify {options.precision} onnxruntime (CPU) vs PyTorch"):
             reports[options.precision] = verify_session(options.precision, ort_runner(final.SerializeToString()),
@@ -289,6 +297,21 @@ def write_model(model: Any, out: str | Path) -> Path:
     return out
 
 
+def _recorded_data_dir(checkpoint: Path) -> Path | None:
+    """The episode directory a checkpoint or its run recorded (``data_dir`` key), if it still exists."""
+    candidates = [checkpoint / "checkpoint.json", checkpoint.parent.parent / "run.json",
+                  checkpoint.parent.parent / "config.json"]
+    for doc_path in candidates:
+        try:
+            doc = json.loads(doc_path.read_text())
+        except (OSError, ValueError):
+            continue
+        for value in (doc.get("data_dir"), (doc.get("train_config") or {}).get("data_dir")):
+            if isinstance(value, str) and Path(value).is_dir():
+                return Path(value)
+    return None
+
+
 def export_checkpoint(checkpoint: str | Path, out: str | Path, options: ExportOptions | None = None) -> ExportArtifact:
     """``vitac export``: load ``checkpoint`` (or a run's best), export, verify, write ``out``.
 
@@ -303,6 +326,11 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, options: ExportOp
     with steps("load checkpoint"):
         path = resolve_checkpoint(checkpoint)
         model, config, stats, extra = load_checkpoint(path)
+        extra = dict(extra)
+        if options.data_dir is None:  # the dataset the run recorded, if it did and it is still there
+            recorded = _recorded_data_dir(path)
+            if recorded is not None:
+                extra["data_dir"] = recorded
     artifact = build_export(model, config, stats, extra, options, source=str(path), steps=steps)
     with steps(f"write {out}"):
         write_model(artifact.model, out)

@@ -23,11 +23,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from vitac.train.normalisation import IMAGENET_MEAN, IMAGENET_STD  # the constants training used
+
 __all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "NORMALISATION_SCOPE", "ImageInput", "InferenceWrapper"]
 
-#: ImageNet channel statistics (RGB) the ResNet18 backbones expect.
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 #: Attribute names of the submodules that hold input/output normalisation (kept float32 in fp16).
 NORMALISATION_SCOPE = ("top_input", "tactile_input", "state_input", "action_output")
 

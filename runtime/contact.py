@@ -76,6 +76,12 @@ class ContactConfig(ConfigModel):
             than ``background_size``) or ``"constant"`` (the median grey level).
         background_size: side of the ``"tophat"`` square; imprints must be narrower than
             about half of it to be found without a reference frame.
+        colour: with an RGB reference frame, threshold the largest per-channel change rather
+            than the grey change: a GelSight lights each colour from another side, so a smooth
+            indentation shows as colour shading on its slopes, which can cancel in grey.
+            Without a reference the grey image is used (the gel estimate is grey only).
+        close_size: side of the morphological closing applied to the filtered mask; joins the
+            two shaded flanks of an indentation whose flat middle barely changes. 0 disables it.
         min_ellipse_points: fewest contour points for an ellipse fit (at least 5).
     """
 
@@ -87,6 +93,8 @@ class ContactConfig(ConfigModel):
     working_size_px: int = Field(120, ge=8)
     background: Literal["tophat", "constant"] = "tophat"
     background_size: float = Field(0.42, gt=0, le=1)
+    colour: bool = True
+    close_size: float = Field(0.06, ge=0, le=0.5)
     min_ellipse_points: int = Field(5, ge=5)
 
 
@@ -148,6 +156,7 @@ class ContactExtractor:
         self.config = config if config is not None else ContactConfig()
         self._reference_shape: tuple[int, ...] | None = None
         self._reference_work: np.ndarray | None = None
+        self._reference_colour: np.ndarray | None = None
         self._basis: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         if reference is not None:
             self.set_reference(reference)
@@ -166,23 +175,31 @@ class ContactExtractor:
         image = _check_image("reference", image)
         work, _ = self._to_working(image)
         self._reference_work = work.astype(np.float32)
+        self._reference_colour = self._halve_to_working(image)[0] if image.ndim == 3 else None
         self._reference_shape = image.shape
 
     def clear_reference(self) -> None:
         """Go back to fitting the illumination in every frame."""
-        self._reference_work, self._reference_shape = None, None
+        self._reference_work, self._reference_colour, self._reference_shape = None, None, None
 
     # ---------------------------------------------------------------- pipeline
+    def _halve_to_working(self, image: np.ndarray) -> tuple[np.ndarray, int]:
+        """``image`` (grey or RGB) halved with an exact 2x box filter while both sides stay >= working size."""
+        f = 1
+        n = self.config.working_size_px
+        while image.shape[0] // 2 >= n and image.shape[1] // 2 >= n:
+            h, w = image.shape[0] // 2 * 2, image.shape[1] // 2 * 2
+            image = cv2.resize(image[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+            f *= 2
+        return image, f
+
     def _to_working(self, image: np.ndarray) -> tuple[np.ndarray, int]:
         """Grey image at the working resolution (uint8) and the downscale factor ``f``."""
         grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
-        f = 1
-        n = self.config.working_size_px
-        while grey.shape[0] // 2 >= n and grey.shape[1] // 2 >= n:
-            h, w = grey.shape[0] // 2 * 2, grey.shape[1] // 2 * 2
-            grey = cv2.resize(grey[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-            f *= 2
-        return grey, f
+        return self._halve_to_working(grey)
+
+    def _uses_colour(self, image: np.ndarray) -> bool:
+        return self.config.colour and image.ndim == 3 and self._reference_colour is not None
 
     def _background(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
         """Gel estimates (lower, upper), float32 (h, w), and the likelier polarity, without a reference.
@@ -241,14 +258,26 @@ class ContactExtractor:
         cfg = self.config
         if self._reference_shape is not None and tactile.shape != self._reference_shape:
             raise InputError("tactile", f"the reference frame's shape {self._reference_shape}", describe_array(tactile))
-        grey, f = self._to_working(tactile)
-        grey_f = grey.astype(np.float32)
-        if self._reference_work is not None:
-            diff = grey_f - self._reference_work
+        if self._uses_colour(tactile):
+            rgb, f = self._halve_to_working(tactile)
+            ref = self._reference_colour
+            if cfg.polarity == "bright":
+                change = cv2.subtract(rgb, ref)
+            elif cfg.polarity == "dark":
+                change = cv2.subtract(ref, rgb)
+            else:
+                change = cv2.absdiff(rgb, ref)
+            r, g, b = cv2.split(change)                      # cv2: numpy's max over axis 2 is 15x slower
+            signal = cv2.max(cv2.max(r, g), b).astype(np.float32)   # the most changed colour
+        elif self._reference_work is not None:
+            grey, f = self._to_working(tactile)
+            diff = grey.astype(np.float32) - self._reference_work
             signal = {"bright": diff, "dark": -diff}.get(cfg.polarity)
             if signal is None:
                 signal = np.abs(diff)
         else:
+            grey, f = self._to_working(tactile)
+            grey_f = grey.astype(np.float32)
             lower, upper, polarity = self._background(grey)
             signal = grey_f - lower if polarity == "bright" else upper - grey_f
         thr = cfg.threshold
@@ -260,6 +289,9 @@ class ContactExtractor:
             k = 2 * int(math.ceil(3 * sigma)) + 1
             mask = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_REPLICATE)
             mask = (mask > 0.5).view(np.uint8)
+        c = int(round(cfg.close_size * min(tactile.shape[:2]) / f))
+        if c >= 2:  # join the two shaded flanks of an indentation whose flat middle barely changes
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c | 1, c | 1)))
         return mask * np.uint8(255), f
 
     def extract(self, tactile: np.ndarray) -> Contact | None:

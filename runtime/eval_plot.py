@@ -91,25 +91,25 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
              for n in names]
     colours = ["#4c72b0" if n != "overall" else "#55a868" for n in names]
 
-    width = max(7.5, 1.1 * len(names) + 3.0)
+    width = max(9.0, 1.2 * len(names) + 4.0)
     fig, axes = plt.subplots(1, 3, figsize=(width, 3.6), constrained_layout=True)
     ax = axes[0]
     ax.bar(x, rate, color=colours, yerr=rate_err, capsize=4, ecolor="black")
     ax.set_ylim(0, 105)
-    ax.set_ylabel("success rate [%]")
-    ax.set_title("success (Wilson 95 % CI)")
+    ax.set_ylabel("success rate [%] (Wilson 95 % CI)")
+    ax.set_title("success rate")
     for xi, r, n in zip(x, rate, names):
         if r == r:
             ax.text(xi, 2, f"n={groups[n]['n']}", ha="center", va="bottom", fontsize=7, color="white")
     ax = axes[1]
     ax.bar(x, cr, color=colours, yerr=cr_sd, capsize=4, ecolor="black")
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel(r"completion ratio $\|p_T - p_0\| / L$")
-    ax.set_title("completion ratio (mean ± sd)")
+    ax.set_ylabel(r"$\|p_T - p_0\| / L$ (mean ± sd)")
+    ax.set_title("completion ratio")
     ax = axes[2]
     ax.bar(x, st, color=colours, yerr=st_sd, capsize=4, ecolor="black")
-    ax.set_ylabel("success time [s]")
-    ax.set_title("success time (mean ± sd)")
+    ax.set_ylabel("success time [s] (mean ± sd)")
+    ax.set_title("success time")
     for ax in axes:
         ax.set_xticks(x)
         ax.set_xticklabels(names, rotation=30, ha="right")

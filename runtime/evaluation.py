@@ -271,7 +271,9 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
         image_size = _image_size_for(policy, config.image_size)
     else:
         policy, image_size = None, config.image_size
-    episodes_dir = config.episodes_dir if config.episodes_dir is not None else _scratch_dir()
+    # the controller names files by wall-clock time: record into a per-process directory and
+    # move each file to a name fixed by the trial, so parallel workers never collide
+    episodes_dir = _scratch_dir(config.episodes_dir)
     controller = build_sim_controller(object_name, model=policy, episodes_dir=episodes_dir, seed=seed,
                                       realtime=False, config=overrides, policy=config.policy,
                                       image_size=image_size)
@@ -289,6 +291,10 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
     if out.get("outcome") is None:
         raise ControllerError(f"trial {index} of {object_name!r} (seed {seed}): the run produced no outcome "
                               f"(stop reason {summary.stop_reason!r})")
+    episode = None
+    if summary.path is not None and config.episodes_dir is not None:
+        episode = Path(config.episodes_dir) / f"{object_name}_{index:03d}_s{seed}.hdf5"
+        os.replace(summary.path, episode)
     reason = summary.stop_reason
     if summary.fault is not None:
         reason = f"{reason}: {summary.fault.message}"
@@ -296,14 +302,18 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
                         completion_ratio=float(out["completion_ratio"]), success_time_s=out.get("success_time_s"),
                         duration_s=float(out.get("duration_s", summary.duration_s)), reason=reason)
     return {**trial.to_dict(), "index": int(index), "steps": int(summary.steps), "stop_reason": summary.stop_reason,
-            "state": summary.state.value, "episode": str(summary.path) if summary.path else None}
+            "state": summary.state.value, "episode": str(episode) if episode is not None else None}
 
 
-def _scratch_dir() -> Path:
-    """A per-process directory the controller may create when recording is off (nothing is written)."""
+def _scratch_dir(episodes_dir: Path | None) -> Path:
+    """A per-process directory for the controller's files: hidden under ``episodes_dir``, else temp.
+
+    Without recording nothing is written there.
+    """
     import tempfile
 
-    path = Path(tempfile.gettempdir()) / f"vitac-eval-{os.getpid()}"
+    base = Path(episodes_dir) if episodes_dir is not None else Path(tempfile.gettempdir())
+    path = base / f".vitac-eval-{os.getpid()}"
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -395,6 +405,12 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
                     raise
     finally:
         bar.close()
+        if cfg.episodes_dir is not None:
+            for scratch in Path(cfg.episodes_dir).glob(".vitac-eval-*"):
+                try:
+                    scratch.rmdir()  # only when empty: a failed trial's leftovers stay for inspection
+                except OSError:
+                    pass
     return EvalResult(cfg, [r for r in results if r is not None], model)
 
 

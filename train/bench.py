@@ -12,7 +12,7 @@ loading is not timed (the trainer caches decoded frames in memory).
   3.8 samples/s), and our ``small`` preset at its own shapes.
 
 Each figure is reported in the trainer's default precision (bf16 autocast where the CPU has
-bf16 units) and in fp32. The LeRobot figures were measured once on this machine (issue 4)
+bf16 units) and in fp32, with all cores and with one thread (``_t2``/``_t1``). The LeRobot figures were measured once on this machine (issue 4)
 and are quoted, not re-run here.
 """
 from __future__ import annotations
@@ -74,23 +74,38 @@ def _measure(config: TrainConfig, repeats: int, warmup: int) -> list[float]:
     return out
 
 
+def _thread_counts() -> list[int]:
+    cores = os.cpu_count() or 1
+    return [cores, 1] if cores > 1 else [1]
+
+
 def _case(name: str, config: TrainConfig, repeats: int, warmup: int, baseline: float | None,
-          report: BenchReport) -> None:
-    for precision in ("auto", "fp32"):
-        cfg = config.model_copy(update={"precision": precision, "batch_size": BATCH})
-        dtype = resolve_precision(precision, torch.device("cpu"))
-        label = f"{name}_{'bf16' if dtype is not None else 'fp32'}"
-        if precision == "fp32" and dtype is None and any(r["name"] == label for r in report.results):
-            continue  # auto already ran fp32
-        rates = _measure(cfg, repeats, warmup)
-        report.results.append(summarise(label, rates, "samples/s", batch=BATCH))
-        if baseline is not None:
-            med = report.results[-1]["median"]
-            report.results.append(figure(f"{label}_vs_lerobot", med / baseline, "x"))
+          report: BenchReport, threads: list[int] | None = None) -> None:
+    """Samples/s of ``config`` per precision (auto = bf16 where supported, and fp32) and thread count.
+
+    Thread counts: all cores and 1 (``num_threads`` is a training setting; on a loaded
+    machine one thread per process can beat oversubscribed OpenMP threads).
+    """
+    before = torch.get_num_threads()
+    try:
+        for n_threads in threads or _thread_counts():
+            torch.set_num_threads(n_threads)
+            for precision in ("auto", "fp32"):
+                cfg = config.model_copy(update={"precision": precision, "batch_size": BATCH})
+                dtype = resolve_precision(precision, torch.device("cpu"))
+                label = f"{name}_{'bf16' if dtype is not None else 'fp32'}_t{n_threads}"
+                if any(r["name"] == label for r in report.results):
+                    continue  # auto already ran fp32
+                rates = _measure(cfg, repeats, warmup)
+                report.results.append(summarise(label, rates, "samples/s", batch=BATCH, threads=n_threads))
+                if baseline is not None:
+                    med = report.results[-1]["median"]
+                    report.results.append(figure(f"{label}_vs_lerobot", med / baseline, "x"))
+    finally:
+        torch.set_num_threads(before)
 
 
 def run(options: BenchOptions) -> BenchReport:
-    torch.set_num_threads(os.cpu_count() or 1)
     which = options.config or "small"
     warmup = 1 if options.quick else 2
     report = BenchReport(bench="train", config={"config": which, "batch": BATCH, "threads": torch.get_num_threads()})

@@ -136,7 +136,10 @@ class OptimConfig(ConfigModel):
         lr_backbone: learning rate of the two ResNet18 backbones.
         weight_decay: AdamW decoupled weight decay.
         grad_clip_norm: global gradient-norm clip (<= 0: off).
-        warmup_steps: linear learning-rate warm-up (0 = ACT's constant rate).
+        warmup_steps: linear learning-rate warm-up (0 = none).
+        schedule: ``constant`` after warm-up (ACT) or ``cosine`` decay to ``min_lr_ratio`` × lr
+            over the run (the small preset: a short budget ends better annealed).
+        min_lr_ratio: floor of the cosine schedule, as a fraction of the learning rate.
     """
 
     lr: float = Field(1e-5, gt=0)
@@ -144,6 +147,8 @@ class OptimConfig(ConfigModel):
     weight_decay: float = Field(1e-4, ge=0)
     grad_clip_norm: float = 10.0
     warmup_steps: int = Field(0, ge=0)
+    schedule: Literal["constant", "cosine"] = "constant"
+    min_lr_ratio: float = Field(0.1, ge=0.0, le=1.0)
 
 
 class AugmentConfig(ConfigModel):
@@ -259,10 +264,9 @@ def _small() -> dict[str, Any]:
                    "n_vae_encoder_layers": 2, "latent_dim": 32, "dropout": 0.1, "backbone_width": 16,
                    "backbone_norm": "batch"},
         "optim": {"lr": 3e-4, "lr_backbone": 3e-4, "weight_decay": 1e-4, "grad_clip_norm": 10.0,
-                  "warmup_steps": 100},
-        "loss": {"lambda_reg": 10.0},
+                  "warmup_steps": 100, "schedule": "cosine"},
         "data": {"samples_per_episode": 4, "val_fraction": 0.1, "cache_images": True},
-        "epochs": 300,
+        "epochs": 200,
         "batch_size": 16,
     }
 

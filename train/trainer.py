@@ -124,22 +124,40 @@ def optimiser_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, sched
     optimizer.zero_grad(set_to_none=True)
     terms.total.backward()
     if config.optim.grad_clip_norm > 0:
-        torch.nn.utils.clip_grad_norm_(net.parameters(), config.optim.grad_clip_norm)
+        torch.nn.utils.clip_grad_norm_(net.parameters(), config.optim.grad_clip_norm, foreach=True)
     optimizer.step()
     if scheduler is not None:
         scheduler.step()
     return terms
 
 
-def build_optimizer(model: ViTacACT, config: TrainConfig):  # noqa: ANN201 - (AdamW, LambdaLR)
-    """AdamW with the backbone group at ``lr_backbone`` and a linear warm-up schedule."""
+def build_optimizer(model: ViTacACT, config: TrainConfig, total_steps: int = 0):  # noqa: ANN201 - (AdamW, LambdaLR)
+    """AdamW with the backbone group at ``lr_backbone``; linear warm-up, then constant or cosine.
+
+    Args:
+        total_steps: optimiser steps of the whole run (for the cosine schedule).
+    """
     o = config.optim
     groups = [{"params": model.head_parameters(), "lr": o.lr, "name": "head"}]
     if model.backbone_parameters():
         groups.append({"params": model.backbone_parameters(), "lr": o.lr_backbone, "name": "backbone"})
-    optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
-    warm = o.warmup_steps
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / warm) if warm > 0 else 1.0)
+    # fused: one kernel per step instead of a dozen per tensor (CPU and CUDA; torch >= 2.4)
+    try:
+        optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, fused=True)
+    except (RuntimeError, TypeError):  # a device without a fused kernel
+        optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
+    warm, floor = o.warmup_steps, o.min_lr_ratio
+    span = max(1, total_steps - warm)
+
+    def factor(step: int) -> float:
+        if warm > 0 and step < warm:
+            return (step + 1) / warm
+        if o.schedule == "cosine" and total_steps > 0:
+            progress = min(1.0, (step - warm) / span)
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+        return 1.0
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
     return optimizer, scheduler
 
 
@@ -217,20 +235,6 @@ class Trainer:
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
-        self.optimizer, self.scheduler = build_optimizer(self.model, config)
-        if training_state is not None:
-            self.optimizer.load_state_dict(training_state["optimizer"])
-            self.scheduler.load_state_dict(training_state["scheduler"])
-            self.epoch, self.step = int(training_state["epoch"]), int(training_state["step"])
-            self.best_val = float(training_state["best_val"])
-            self.history = [EpochRecord(**r) for r in training_state.get("history", [])]
-            rng = training_state.get("rng")
-            if rng and self.dist.world_size == training_state.get("world_size", 1):
-                random.setstate(rng["python"])
-                np.random.set_state(rng["numpy"])
-                torch.set_rng_state(rng["torch"][self.dist.rank] if self.dist.rank < len(rng["torch"])
-                                    else rng["torch"][0])
-
         # -- loaders ---------------------------------------------------------------------
         d = config.data
         common = dict(stats=self.stats, chunk_size=p.chunk_size, preprocessing=self.preprocessing,
@@ -252,6 +256,21 @@ class Trainer:
                                                           rank=self.dist.rank, shuffle=False)
             self.val_loader = torch.utils.data.DataLoader(self.val_set, batch_size=config.batch_size,
                                                           sampler=sampler, num_workers=0)
+        # -- optimiser (after the loaders: the cosine schedule needs the run's step count) ----
+        self.optimizer, self.scheduler = build_optimizer(self.model, config,
+                                                         total_steps=config.epochs * len(self.train_loader))
+        if training_state is not None:
+            self.optimizer.load_state_dict(training_state["optimizer"])
+            self.scheduler.load_state_dict(training_state["scheduler"])
+            self.epoch, self.step = int(training_state["epoch"]), int(training_state["step"])
+            self.best_val = float(training_state["best_val"])
+            self.history = [EpochRecord(**r) for r in training_state.get("history", [])]
+            rng = training_state.get("rng")
+            if rng and self.dist.world_size == training_state.get("world_size", 1):
+                random.setstate(rng["python"])
+                np.random.set_state(rng["numpy"])
+                torch.set_rng_state(rng["torch"][self.dist.rank] if self.dist.rank < len(rng["torch"])
+                                    else rng["torch"][0])
         self.writer = None
         if self.dist.is_main:
             self.out.mkdir(parents=True, exist_ok=True)

@@ -163,6 +163,8 @@ def measure_codecs(n_tactile: int = 40, n_top: int = 10, sim: bool = True, sim_p
             groups += [("sim tactile", sim_t), ("sim top", sim_top[::2])]
         rows = []
         for kind, frames in groups:
+            if not frames:
+                continue
             if progress:
                 progress(f"codecs: {kind} ({len(frames)} frames)")
             rows.extend(_rows_for(kind, frames, codecs))

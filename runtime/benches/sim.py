@@ -6,7 +6,8 @@ streamed at the 250 Hz servo rate) runs the full :class:`~vitac.runtime.sim.env.
 step (robot lag, forward kinematics, mechanics). "With rendering" also reads both cameras at
 30 Hz at 480x480 (top view and tactile image), as an episode recording does. Figures: the
 real-time factor (unit ``"x"``, sim s per wall s; target >= 10x with rendering), the cost of
-one servo step, and of one top and one tactile render [ms].
+one servo step, and of one top and one tactile render [ms] at 480x480 and at training
+sizes (top 224, tactile 120).
 """
 from __future__ import annotations
 
@@ -60,7 +61,8 @@ def run(options: BenchOptions) -> BenchReport:
         "object": "shoelace", "servo_rate_hz": config.robot.servo_rate_hz, "render_rate_hz": POLICY_RATE_HZ,
         "top_size_px": list(config.top_size_px), "tactile_size_px": [config.pad.image_width_px,
                                                                        config.pad.image_height_px],
-        "episode_s": duration, "repeats": repeats, "speed_mps": SPEED_MPS})
+        "episode_s": duration, "repeats": repeats, "speed_mps": SPEED_MPS,
+        "target_realtime_factor_render_480": 10.0})
     scripted_episode(env, 0.2, render=True)  # warm-up: caches, IK, renderers
     for render in (False, True):
         factors, steps = [], []
@@ -88,11 +90,24 @@ def run(options: BenchOptions) -> BenchReport:
     top_ms, tactile_ms = time_calls(top, n), time_calls(tactile, n)
     report.results.append(summarise("render_top_480", top_ms, "ms"))
     report.results.append(summarise("render_tactile_480", tactile_ms, "ms"))
+    # training-size renders (collection at smaller images)
+    small = SimEnvironment("towel", seed=0, config=config.model_copy(
+        update={"pad": config.pad.resized(120, 120), "top_size_px": (224, 224)}))
+
+    def top_small() -> None:
+        small.world.steps += 1
+        small.world.render_top()
+
+    def tactile_small() -> None:
+        small.world.steps += 1
+        small.world.render_tactile()
+
+    report.results.append(summarise("render_top_224", time_calls(top_small, n), "ms"))
+    report.results.append(summarise("render_tactile_120", time_calls(tactile_small, n), "ms"))
     # the same factor from median costs: robust to a contended machine's preemptions
     step_med = next(r["median"] for r in report.results if r["name"] == "servo_step")
     per_sim_s = (config.robot.servo_rate_hz * step_med
                  + POLICY_RATE_HZ * (float(np.median(top_ms)) + float(np.median(tactile_ms)))) * 1e-3
     report.results.append(figure("realtime_factor_render_480_from_medians", 1.0 / per_sim_s, "x",
                                  note="1 / (250 median steps + 30 median top and tactile renders)"))
-    report.results.append(figure("realtime_target", 10.0, "x", note="target with rendering"))
     return report

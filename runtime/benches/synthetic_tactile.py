@@ -74,6 +74,7 @@ class TactileScene:
     width_px: float = 70.0                           # band width / blob minor axis (full length) [px]
     length_px: float = 160.0                         # blob major axis (full length) [px]; unused for bands
     polarity: Literal["bright", "dark"] = "bright"
+    style: Literal["press", "photometric"] = "press"  # see render_tactile
     contrast: float = 60.0                           # imprint depth at its crest [grey levels]
     shading: float = 0.25                            # one-sided shading across the imprint, fraction of contrast
     texture: bool = False                            # fabric (towel/cloth) weave on the imprint
@@ -136,11 +137,12 @@ def _gel(scene: TactileScene) -> np.ndarray:
     return img
 
 
-def _imprint(scene: TactileScene) -> tuple[np.ndarray, TactileTruth]:
-    """Imprint intensity float32 (H, W) in [grey levels] (positive = brighter) and its truth."""
+def _imprint(scene: TactileScene) -> tuple[np.ndarray, TactileTruth, np.ndarray]:
+    """Imprint intensity float32 (H, W) in [grey levels] (positive = brighter), its truth, and the
+    normalised distance ``rho`` from the imprint's axis (``< 1`` inside)."""
     n = scene.size
     if scene.kind == "none":
-        return np.zeros((n, n), np.float32), TactileTruth(math.nan, math.nan, math.nan, "none")
+        return np.zeros((n, n), np.float32), TactileTruth(math.nan, math.nan, math.nan, "none"), np.full((n, n), np.inf)
     c, s = math.cos(scene.angle_rad), math.sin(scene.angle_rad)
     ax = np.arange(n, dtype=np.float32)
     uu, vv = np.meshgrid(ax - scene.centre[0], ax - scene.centre[1])
@@ -167,7 +169,7 @@ def _imprint(scene: TactileScene) -> tuple[np.ndarray, TactileTruth]:
         fuzz = cv2.GaussianBlur(rng.normal(0, 1, (n, n)).astype(np.float32), (0, 0), 2.0)
         out *= np.clip(0.6 + 0.4 * weave + 0.3 * fuzz, 0.2, 1.4)
     sign = 1.0 if scene.polarity == "bright" else -1.0
-    return (sign * out).astype(np.float32), truth
+    return (sign * out).astype(np.float32), truth, rho
 
 
 def _finish(img: np.ndarray, scene: TactileScene) -> np.ndarray:
@@ -178,11 +180,25 @@ def _finish(img: np.ndarray, scene: TactileScene) -> np.ndarray:
 
 
 def render_tactile(scene: TactileScene) -> tuple[np.ndarray, TactileTruth]:
-    """A synthetic tactile image, RGB ``uint8 (size, size, 3)``, and its ground truth."""
+    """A synthetic tactile image, RGB ``uint8 (size, size, 3)``, and its ground truth.
+
+    ``style="press"``: the imprint changes the light of every channel by about the same
+    amount (a white-ish or dark press). ``style="photometric"``: as a real GelSight sees a
+    smooth indentation — each colour is lit from one side (red from ``+u``, green from ``-v``,
+    blue from ``-u``), so the imprint shows as colour shading on its slopes, strongest
+    half-way down, with only a faint (25 %) overall change in its flat middle.
+    """
     gel = _gel(scene)
-    imprint, truth = _imprint(scene)
-    # the imprint changes the light of every channel by about the same amount (white-ish press)
-    img = gel + imprint[..., None] * np.array([1.0, 0.95, 0.9], np.float32)
+    imprint, truth, rho = _imprint(scene)
+    if scene.style == "photometric" and scene.kind != "none":
+        height = np.clip(1.0 - rho ** 2, 0.0, 1.0) ** 2
+        gv, gu = np.gradient(height)
+        shade = np.stack([gu, -gv, -gu], axis=-1)
+        shade /= max(float(np.abs(shade).max()), 1e-9)
+        sign = 1.0 if scene.polarity == "bright" else -1.0
+        img = gel + scene.contrast * (shade + sign * 0.25 * height[..., None]).astype(np.float32)
+    else:
+        img = gel + imprint[..., None] * np.array([1.0, 0.95, 0.9], np.float32)
     return _finish(img, scene), truth
 
 

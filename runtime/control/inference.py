@@ -96,6 +96,12 @@ class InferenceExecutor(abc.ABC):
     def poll(self, now: float) -> InferenceResult | None:
         """The finished result if it is available at clock time ``now`` [s]."""
 
+    def drain(self, timeout: float = 30.0) -> None:
+        """Wait for and discard a request still in flight (from a run that ended mid-inference)."""
+        if self.busy and hasattr(self, "wait"):
+            self.wait(timeout)
+        self.poll(float("inf"))
+
     def close(self) -> None:
         """Release the worker; idempotent."""
 

@@ -253,11 +253,7 @@ class TracingController:
         if run is None:
             return ControllerStatus(state=state, fault=fault)
         tel = run.telemetry
-        servo_hz = None
-        periods = run.deadlines.periods
-        if len(periods) > 10:
-            recent = list(periods)[-250:]
-            servo_hz = 1.0 / float(np.mean(recent)) if np.mean(recent) > 0 else None
+        servo_hz = tel["servo_hz"]
         return ControllerStatus(
             state=state, episode_id=run.episode_id, step=run.steps_taken, time_s=run.time_s,
             completion=tel["completion"], contact=dict(tel["contact"]), tcp_speed_mps=float(tel["tcp_speed_mps"]),

@@ -25,6 +25,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -152,6 +153,8 @@ class TracingRun:
         self.stopped_at: float | None = None
         self._disarm_next_tick = False
         self._settle_ticks = 0
+        self._ticks = 0
+        self._rate_mark: float | None = None
         self._e2e_frame_time: float | None = None
         self._prime_submitted = False
         self._last_frames: dict[str, Any] = {}
@@ -165,7 +168,10 @@ class TracingRun:
                                           "tcp_speed_mps": 0.0, "manipulability": {"left": None, "right": None},
                                           "inference_ms": None, "e2e_ms": None, "policy_hz": None, "servo_hz": None}
         self.views: dict[str, np.ndarray] = {}
-        self.e2e_samples: list[float] = []
+        self.e2e_samples: list[float] = []        # plant clock [s]
+        self.e2e_wall_samples: list[float] = []   # wall clock [s]
+        self._frame_wall: dict[int, float] = {}
+        self._e2e_wall_start: float | None = None
         self.inference_samples: list[float] = []
         self._policy_times: list[float] = []
         # sim outcome tracking
@@ -203,6 +209,10 @@ class TracingRun:
             pre = self.preprocessing.get(name)
             imgs[name] = pre.apply(img) if pre is not None else img
         frame_time = max(frames["top"].timestamp, frames["tactile"].timestamp)
+        # wall-clock instant of the frame, for the end-to-end latency on the wall clock
+        self._frame_wall[t] = time.perf_counter() - max(0.0, now - frame_time)
+        if len(self._frame_wall) > 64:
+            self._frame_wall.pop(next(iter(self._frame_wall)))
         return InferenceRequest(step=t, time=now, frame_time=frame_time, state=state_vec.astype(np.float32),
                                 top=imgs["top"], tactile=imgs["tactile"])
 
@@ -231,6 +241,8 @@ class TracingRun:
         self.streamer.reset(np.asarray(state.joint_positions, float))
         self.mapper.reset(state.joint_positions, state.gripper)
         self.safety.reset()
+        if self.executor is not None and not self.sync:
+            self.executor.drain()
         self.runner.reset()
         self.completion_rule.reset()
         self.deadlines.reset()
@@ -351,6 +363,7 @@ class TracingRun:
         else:
             if sa.new_chunk and sa.step > 0:
                 self._e2e_frame_time = sa.chunk.frame_time
+                self._e2e_wall_start = self._frame_wall.get(sa.chunk.step)
                 self.event("chunk", f"chunk {sa.chunk.serial} from step {sa.chunk.step}, entered at index {sa.index}",
                            serial=sa.chunk.serial, step=sa.chunk.step, latency_ms=sa.chunk.latency_s * 1e3,
                            skipped=sa.skipped)
@@ -432,12 +445,12 @@ class TracingRun:
         action = np.asarray(sa.action if sa is not None else state_vec, float).copy()
         if self.policy.state_space == "cartesian":  # recorded as executed: quaternions renormalised
             for off in (3, 10):
-                q = action[off:off + 4]
-                if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6:
-                    action[off:off + 4] = canonical_quaternion(q)
+                quat = action[off:off + 4]
+                if np.all(np.isfinite(quat)) and np.linalg.norm(quat) > 1e-6:
+                    action[off:off + 4] = canonical_quaternion(quat)
                 else:
                     action[off:off + 4] = state_vec[off:off + 4]
-        preds = {"completion": np.nan if sa is None else sa.completion,
+        preds = {"step": float(t), "completion": np.nan if sa is None else sa.completion,
                  "chunk_serial": np.nan if sa is None else sa.chunk.serial,
                  "chunk_index": np.nan if sa is None else sa.index,
                  "skipped": 0.0 if sa is None else sa.skipped,
@@ -479,6 +492,11 @@ class TracingRun:
             self.phase = "done"
             return
         self.plant.advance()
+        self._ticks += 1
+        if self._ticks % 125 == 0:
+            if self._rate_mark is not None and tick_time > self._rate_mark:
+                self.telemetry["servo_hz"] = 125.0 / (tick_time - self._rate_mark)
+            self._rate_mark = tick_time
         armed = self.phase == "running" and not self._disarm_next_tick
         self._disarm_next_tick = False
         try:
@@ -490,6 +508,9 @@ class TracingRun:
             self.e2e_samples.append(e2e)
             self.telemetry["e2e_ms"] = e2e * 1e3
             self._e2e_frame_time = None
+            if self._e2e_wall_start is not None:
+                self.e2e_wall_samples.append(time.perf_counter() - self._e2e_wall_start)
+                self._e2e_wall_start = None
         if self.phase == "stopping" and self.streamer.at_rest:
             self._settle_ticks += 1
             measured = np.abs(np.asarray(self.plant.robot.read_state().joint_velocities, float)).max()

@@ -63,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _common(c, 25)
     c.add_argument("--overwrite", action="store_true", help="replace existing episode files")
     c.add_argument("--no-labels", action="store_true", help="do not label the episodes after writing")
+    c.add_argument("--tactile-codec", choices=["png", "jpeg"], default="png",
+                   help="tactile image codec: png (lossless, default) or jpeg (~10x smaller frames at 480 px)")
     e = sub.add_parser("expert-eval", help="closed-loop outcome table of the scripted expert (no files)")
     _common(e, 100)
     e.set_defaults(image_size=128)
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sim_command == "collect":
         paths, trials = collect(args.out, objects, args.episodes, args.seed, image_size=size,
                                 tactile_size=tactile, workers=args.workers, overwrite=args.overwrite,
-                                label=not args.no_labels, progress=progress)
+                                label=not args.no_labels, progress=progress, tactile_codec=args.tactile_codec)
         table = outcome_table(trials)
         print(f"wrote {len(paths)} episode files to {args.out}", file=sys.stderr)
         print(format_outcome_table(table))

@@ -187,7 +187,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
         tactile = env.cameras["tactile"].read().image
         state = env.robot.read_state()
         ee = kin.ee_pose(state.joint_positions)
-        cmd = expert.step(tactile, truth.arc_length_m)
+        cmd = expert.step(tactile, truth.arc_length_m, t_frame)
         ik = kin.solve_ik({"right": cmd.transform_tcp_to_world["right"]}, q_cmd)
         if not ik.success:
             ik_failures += 1
@@ -241,7 +241,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
 def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size: int = 480,
                     tactile_size: int | None = None, *, index: int | None = None, base_seed: int | None = None,
                     expert_config: ExpertConfig | None = None, overwrite: bool = False, label: bool = True,
-                    filename: str | None = None) -> Path:
+                    filename: str | None = None, tactile_codec: str = "png") -> Path:
     """Simulate, record, classify and label one expert demonstration; returns the episode file.
 
     Args:
@@ -256,6 +256,9 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
         overwrite: replace an existing file.
         label: write contact/completion labels after closing.
         filename: file name (default ``<object>_<seed>.hdf5`` or :func:`episode_filename`).
+        tactile_codec: ``"png"`` (lossless, the episode file's default: labels exactly
+            recomputable) or ``"jpeg"`` (about 10x smaller files at 480 px; the labels then
+            come from the decoded JPEG frames).
 
     Raises:
         EpisodeError: the file exists and ``overwrite`` is false.
@@ -284,7 +287,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
     meta = EpisodeMeta(fps=expert_config.fps, sim=True, object=preset.name, object_kind=preset.kind,
                        state_space="cartesian", notes="scripted tactile-servo expert demonstration (simulator)",
                        extra=extra)
-    with EpisodeWriter(path, meta, overwrite=overwrite) as writer:
+    with EpisodeWriter(path, meta, tactile=tactile_codec, overwrite=overwrite) as writer:
         run = run_expert_episode(object_name, seed, config=config, expert_config=expert_config, writer=writer,
                                  kinematics=kin)
         writer.set_outcome({**run.trial.to_dict(), **run.details, "classifier": "vitac.runtime.outcome"})
@@ -305,9 +308,9 @@ def _jobs(objects: Sequence[str], episodes: int, seed: int) -> list[tuple[str, i
 
 
 def _collect_job(job: tuple) -> tuple[str, dict]:
-    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label = job
+    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label, codec = job
     path = collect_episode(name, ep_seed, out_dir, image_size, tactile_size, index=index, base_seed=base_seed,
-                           overwrite=overwrite, label=label)
+                           overwrite=overwrite, label=label, tactile_codec=codec)
     from vitac.runtime.episode import Episode
 
     with Episode.open(path) as ep:
@@ -346,7 +349,7 @@ def _map(fn, jobs: list, workers: int, progress: bool, desc: str) -> list:
 
 def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: int = 0, *, image_size: int = 480,
             tactile_size: int | None = None, workers: int = 1, overwrite: bool = False, label: bool = True,
-            progress: bool = True) -> tuple[list[Path], list[TrialResult]]:
+            progress: bool = True, tactile_codec: str = "png") -> tuple[list[Path], list[TrialResult]]:
     """Collect ``episodes`` demonstrations per object into ``out_dir`` (files ``<object>_<i:03d>.hdf5``).
 
     Args:
@@ -359,13 +362,14 @@ def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: in
         overwrite: replace existing files.
         label: label each file after writing.
         progress: show a tqdm progress bar (stderr).
+        tactile_codec: tactile image codec (:func:`collect_episode`).
 
     Returns:
         (episode paths, their trial results), in (object, index) order. Failed demonstrations
         are kept (labelled with their outcome); filter on ``Episode.outcome`` to train on
         successes only.
     """
-    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label)
+    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label, tactile_codec)
             for n, i, s in _jobs(objects, episodes, seed)]
     results = _map(_collect_job, jobs, workers, progress, "collect")
     paths = [Path(p) for p, _ in results]

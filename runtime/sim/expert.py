@@ -50,7 +50,7 @@ from vitac.runtime.errors import InputError, describe_array
 from vitac.runtime.policy_base import Policy, PolicyOutput
 from vitac.runtime.spaces import cartesian_vector, split_cartesian
 from vitac.runtime.tactile import TactilePad
-from vitac.runtime.transforms import matrix_to_pose
+from vitac.runtime.transforms import matrix_to_pose, pose_to_matrix
 
 __all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ExpertCommand", "TactileServoExpert", "ExpertPolicy",
            "rotation_about_axis"]
@@ -199,8 +199,8 @@ class TactileServoExpert:
         self.gripper = np.asarray(gripper, dtype=float).copy()
         self.p0 = np.asarray(p0, dtype=float).copy()
         self.length_m = float(length_m)
-        self.reaction_frames = int(round(self.rng.uniform(*c.reaction_delay_s) * c.fps))
-        self.stop_frames = int(round(self.rng.uniform(*c.stop_delay_s) * c.fps))
+        self.reaction_delay_s = float(self.rng.uniform(*c.reaction_delay_s))
+        self.stop_delay_s = float(self.rng.uniform(*c.stop_delay_s))
         self.stop_margin_m = float(self.rng.uniform(*c.stop_margin_fraction)) * self.length_m
         self.mean_speed = float(self.rng.uniform(*c.speed_mps))
         self.centre_gain = float(self.rng.uniform(*c.centre_gain_per_s))
@@ -210,8 +210,10 @@ class TactileServoExpert:
         # slow speed modulation: two random sinusoids, m(t) in [-1, 1]
         self._speed_freqs = self.rng.uniform(0.5, 1.5, 2) / c.speed_period_s
         self._speed_phases = self.rng.uniform(0.0, 2 * math.pi, 2)
-        self._contacts: collections.deque = collections.deque(maxlen=self.reaction_frames + 1)
-        self._eyes: collections.deque = collections.deque(maxlen=self.stop_frames + 1)
+        self._contacts: collections.deque = collections.deque()   # (time [s], (contact, pad) | None)
+        self._eyes: collections.deque = collections.deque()       # (time [s], arc [m])
+        self._t0: float | None = None
+        self._t_last: float | None = None
         self._noise_v = 0.0
         self._prev_offset: float | None = None
         self.frame = 0
@@ -219,12 +221,13 @@ class TactileServoExpert:
         self.stop_time_s: float | None = None
         self.arc_at_stop: float | None = None
         self.speed = 0.0
+        self.arc_estimate = 0.0
         self._started = True
 
     def parameters(self) -> dict:
         """The episode's sampled imperfection and the config (JSON-friendly, for the episode meta)."""
-        return {"config": self.config.model_dump(mode="json"), "reaction_frames": self.reaction_frames,
-                "stop_frames": self.stop_frames, "stop_margin_m": self.stop_margin_m,
+        return {"config": self.config.model_dump(mode="json"), "reaction_delay_s": self.reaction_delay_s,
+                "stop_delay_s": self.stop_delay_s, "stop_margin_m": self.stop_margin_m,
                 "mean_speed_mps": self.mean_speed, "centre_gain_per_s": self.centre_gain,
                 "centre_deadband_m": self.centre_deadband, "yaw_gain_per_s": self.yaw_gain,
                 "lateral_noise_mps": self.lateral_noise}
@@ -243,30 +246,50 @@ class TactileServoExpert:
         xyz = pad.pixel_to_pad(np.array([contact.u, contact.v]))
         return float(xyz[1]), float(contact.angle_rad)
 
-    def step(self, tactile: np.ndarray, arc_true_m: float) -> ExpertCommand:
-        """One 30 Hz decision from this frame's rendered tactile image.
+    @staticmethod
+    def _delayed(history: collections.deque, t: float, value, delay: float):
+        """Append ``(t, value)``; return the newest value observed at least ``delay`` [s] ago (else the oldest)."""
+        history.append((t, value))
+        while len(history) >= 2 and history[1][0] <= t - delay + 1e-9:
+            history.popleft()
+        return history[0][1]
+
+    @property
+    def stop_arc_m(self) -> float:
+        """Arc position [m] where the expert means to stop: ``L`` minus its stop margin."""
+        return max(self.length_m - self.stop_margin_m, 1e-9)
+
+    def step(self, tactile: np.ndarray, arc_true_m: float, time_s: float | None = None) -> ExpertCommand:
+        """One decision (30 Hz) from this frame's rendered tactile image.
 
         Args:
             tactile: RGB uint8 (H, W, 3) tactile image covering the sensing region (any
                 resolution: the pad is rescaled to it, its metric extent kept).
             arc_true_m: ground-truth arc position of the contact from ``p_0`` [m] — the
                 "human's eyes" on the top view; used only to decide when to stop.
+            time_s: the observation's time [s]; default: calls counted at ``fps``. Delays,
+                the speed profile and the integration step use it.
 
         Raises:
             InputError: called before :meth:`reset`.
         """
         if not self._started:
             raise InputError("expert", "reset() before step()", "step() on a fresh expert")
-        c, dt = self.config, self.dt
-        t = self.frame * dt
+        c = self.config
+        now = self.frame * self.dt if time_s is None else float(time_s)
         self.frame += 1
+        if self._t0 is None:
+            self._t0 = now
+        t = now - self._t0
+        dt = self.dt if self._t_last is None else float(np.clip(now - self._t_last, 0.0, 0.5))
+        self._t_last = now
         contact = self.extractor.extract(tactile)
         h, w = np.shape(tactile)[:2]
         pad = self.pad if (w, h) == (self.pad.image_width_px, self.pad.image_height_px) else self.pad.resized(w, h)
-        self._contacts.append(None if contact is None else (contact, pad))
-        self._eyes.append(float(arc_true_m))
-        seen = self._contacts[0]                    # (contact, pad) from reaction_frames ago
-        arc_seen = self._eyes[0]                    # the end as seen stop_frames ago
+        seen = self._delayed(self._contacts, t, None if contact is None else (contact, pad), self.reaction_delay_s)
+        arc_seen = self._delayed(self._eyes, t, float(arc_true_m), self.stop_delay_s)
+        # what the operator believes now: the delayed view, anticipated at the current speed
+        self.arc_estimate = arc_seen + self.speed * self.stop_delay_s
         right = self.targets["right"]
         r_tcp = right[:3, :3]
         r_pad = r_tcp @ self.transform_pad_to_tcp[:3, :3]
@@ -274,9 +297,7 @@ class TactileServoExpert:
         velocity = np.zeros(3)
         yaw_rate = 0.0
         if not self.stopped:
-            # the stop: anticipate the eyes' delay at the current speed
-            remaining = self.length_m - arc_seen - self.speed * self.stop_frames * dt
-            if remaining <= self.stop_margin_m:
+            if self.arc_estimate >= self.stop_arc_m:
                 self.stopped, self.stop_time_s, self.arc_at_stop = True, t, float(arc_true_m)
         if not self.stopped:
             speed = self._speed_profile(t)
@@ -288,7 +309,7 @@ class TactileServoExpert:
             else:
                 offset, tilt = self._contact_in_pad(*seen)
                 direction = math.cos(tilt) * u_axis + math.sin(tilt) * v_axis
-                d_offset = 0.0 if self._prev_offset is None else (offset - self._prev_offset) / dt
+                d_offset = 0.0 if self._prev_offset is None or dt <= 0 else (offset - self._prev_offset) / dt
                 self._prev_offset = offset
                 error = math.copysign(max(abs(offset) - self.centre_deadband, 0.0), offset)
                 lateral = self.centre_gain * error + c.centre_damping_s * d_offset
@@ -313,11 +334,7 @@ class TactileServoExpert:
             self.targets["right"] = new
         else:
             self.speed = 0.0
-        if self.stopped:
-            completion = 1.0
-        else:
-            stop_arc = max(self.length_m - self.stop_margin_m, 1e-9)
-            completion = float(np.clip(arc_true_m / stop_arc, 0.0, 0.99))
+        completion = 1.0 if self.stopped else float(np.clip(self.arc_estimate / self.stop_arc_m, 0.0, 0.99))
         return ExpertCommand(transform_tcp_to_world={a: m.copy() for a, m in self.targets.items()},
                              gripper=self.gripper.copy(), action=self.action_vector(), stopped=self.stopped,
                              contact=contact, completion=completion, velocity=velocity, yaw_rate=yaw_rate)
@@ -336,21 +353,31 @@ class ExpertPolicy(Policy):
     every call, so execute only the first few actions); the completion of the chunk comes from
     the expert's "eyes" (ground truth through ``arc_true``). The top image is not used.
 
+    The expert is meant to be called at every control step (its delays count calls). When the
+    caller executed several actions of a chunk between calls, the measured right TCP in
+    ``state`` is ahead of the expert's last target; if they differ by more than
+    :attr:`reanchor_distance_m` (or three steps of motion) the expert continues from the
+    measured pose instead, so it never commands the arm back.
+
     Args:
         expert: the :class:`TactileServoExpert`.
         arc_true: callable returning the ground-truth arc position of the contact [m].
         start: callable returning ``(seed, transform_tcp_to_world, gripper, p0, length_m)`` for
             :meth:`TactileServoExpert.reset`, called at the first predict after :meth:`reset`.
         chunk_size: actions per chunk (k).
+        clock: callable returning the observation time [s] (the sim clock); default: calls
+            counted at ``fps``.
     """
 
     state_space = "cartesian"
+    #: measured-vs-target distance above which the expert re-anchors at the measured pose [m].
+    reanchor_distance_m: float = 0.002
 
     def __init__(self, expert: TactileServoExpert, arc_true: Callable[[], float],
-                 start: Callable[[], tuple], chunk_size: int = 10):
+                 start: Callable[[], tuple], chunk_size: int = 10, clock: Callable[[], float] | None = None):
         if chunk_size < 1:
             raise InputError("chunk_size", ">= 1", repr(chunk_size))
-        self.expert, self.arc_true, self.start = expert, arc_true, start
+        self.expert, self.arc_true, self.start, self.clock = expert, arc_true, start, clock
         self.chunk_size = int(chunk_size)
         self.fps = expert.config.fps
         self._fresh = True
@@ -360,8 +387,9 @@ class ExpertPolicy(Policy):
                         extractor: ContactExtractor | None = None) -> "ExpertPolicy":
         """The expert policy for a :class:`~vitac.runtime.sim.env.SimEnvironment`.
 
-        Its "eyes" read ``env.truth().arc_length_m``; it restarts from the environment's
-        measured TCP poses (``env.tcp_poses()``), commanding squeezed grippers (opening 0).
+        Its "eyes" read ``env.truth().arc_length_m``, its clock is ``env.time_s``; it restarts
+        from the environment's measured TCP poses (``env.tcp_poses()``), commanding squeezed
+        grippers (opening 0).
 
         Args:
             env: the simulated environment (its tactile camera renders at ``env.pad``'s size).
@@ -372,32 +400,43 @@ class ExpertPolicy(Policy):
         """
         expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, config, extractor)
         return cls(expert, lambda: env.truth().arc_length_m,
-                   lambda: (seed, env.tcp_poses(), np.zeros(2), env.p0, env.preset.length_m), chunk_size)
+                   lambda: (seed, env.tcp_poses(), np.zeros(2), env.p0, env.preset.length_m), chunk_size,
+                   clock=lambda: env.time_s)
 
     def reset(self) -> None:
         """Forget the episode; the next predict restarts the expert from the current poses."""
         self._fresh = True
 
     def predict(self, state: np.ndarray, top: np.ndarray, tactile: np.ndarray) -> PolicyOutput:
-        """Chunk (k, 16) and completion (k,) from the tactile image (``state`` checked, unused)."""
-        split_cartesian(np.asarray(state, dtype=float))        # validates the (16,) state
+        """Chunk (k, 16) and completion (k,) from the tactile image; ``state`` (16,) cartesian."""
+        ee, _ = split_cartesian(np.asarray(state, dtype=float))   # validates the (16,) state
         if self._fresh:
             self.expert.reset(*self.start())
             self._fresh = False
-        cmd = self.expert.step(tactile, float(self.arc_true()))
-        k, dt = self.chunk_size, self.expert.dt
+        measured = pose_to_matrix(ee[7:14])
+        target = self.expert.targets["right"]
+        gap = float(np.linalg.norm(measured[:3, 3] - target[:3, 3]))
+        if not self.expert.stopped and gap > max(self.reanchor_distance_m, 3 * self.expert.speed * self.expert.dt):
+            self.expert.targets["right"] = measured
+        ex = self.expert
+        cmd = ex.step(tactile, float(self.arc_true()), None if self.clock is None else float(self.clock()))
+        k, dt = self.chunk_size, ex.dt
         actions = np.repeat(cmd.action[None, :], k, axis=0)
+        completion = np.full(k, cmd.completion)
         if not cmd.stopped:
+            # extrapolate at constant velocity until the arc the expert believes it reaches
+            # hits its stop point; hold there (completion 1) for the rest of the chunk
             right = cmd.transform_tcp_to_world["right"]
-            normal = (right[:3, :3] @ self.expert.transform_pad_to_tcp[:3, :3])[:, 2]
+            normal = (right[:3, :3] @ ex.transform_pad_to_tcp[:3, :3])[:, 2]
             for i in range(1, k):
+                arc_i = ex.arc_estimate + ex.speed * dt * i
+                if arc_i >= ex.stop_arc_m:
+                    actions[i:] = actions[i - 1]
+                    completion[i:] = 1.0
+                    break
                 m = right.copy()
                 m[:3, 3] += cmd.velocity * dt * i
                 m[:3, :3] = rotation_about_axis(normal, cmd.yaw_rate * dt * i) @ right[:3, :3]
                 actions[i, 7:14] = matrix_to_pose(m)
-        completion = np.full(k, cmd.completion)
-        if not cmd.stopped:
-            stop_arc = max(self.expert.length_m - self.expert.stop_margin_m, 1e-9)
-            step_arc = self.expert.speed * dt / stop_arc
-            completion = np.clip(cmd.completion + step_arc * np.arange(k), 0.0, 0.99)
+                completion[i] = min(arc_i / ex.stop_arc_m, 0.99)
         return PolicyOutput(actions=actions.astype(np.float64), completion=completion.astype(np.float64))

@@ -17,7 +17,7 @@ import numpy as np
 from vitac.runtime.sim.objects import ObjectPreset
 from vitac.runtime.sim.sim_config import SimConfig
 
-__all__ = ["ObjectLayout", "sample_layout", "HEAP_STEP_M"]
+__all__ = ["ObjectLayout", "sample_layout", "sample_snags", "HEAP_STEP_M"]
 
 #: spacing of the heap polyline's vertices along the object in [m].
 HEAP_STEP_M = 0.004
@@ -104,3 +104,20 @@ def sample_layout(preset: ObjectPreset, config: SimConfig, rng: np.random.Genera
     xy = np.clip(xy, [x0 + 0.01, y0 + 0.01], [x1 - 0.01, y1 - 0.01])
     return ObjectLayout(p0=p0, direction=direction, nominal_direction=nominal, yaw_rad=yaw, pitch_rad=pitch,
                         start_offset_m=start_offset, heap_xy=xy, heap_arc=arc)
+
+
+def sample_snags(preset: ObjectPreset, config: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded snags along the object: arc positions (K,) [m] and sudden shifts (K,) [m].
+
+    Where the object's texture or a kink catches in the fingers, it jumps across the finger
+    as it is pulled through (the paper's "interaction-induced disturbances", section V-D).
+    Snags are a Poisson process along the arc length with ``snag_rate_per_m * friction``
+    events per metre; each shifts the object along the pad's ``v`` by a zero-mean normal
+    amount of std ``snag_shift_std_m``.
+    """
+    rate = config.snag_rate_per_m * preset.friction
+    start, end = config.start_arc_length_m, preset.length_m
+    n = int(rng.poisson(rate * max(0.0, end - start)))
+    arcs = np.sort(rng.uniform(start, end, n))
+    shifts = rng.normal(0.0, config.snag_shift_std_m, n)
+    return arcs, shifts

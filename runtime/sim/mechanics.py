@@ -19,6 +19,8 @@ of the right gripper (origin ``o``, axes ``e_u`` along the object through the fi
 - Drift (2D hems): the fabric dangling out of the fingers pulls the hem toward the opening
   (``+v``) by ``drift_per_slide`` per metre slid plus a slow creep, both proportional to the
   weight per length over the friction coefficient (heavier drifts more; paper section V-D).
+- Snags: at seeded arc positions the object catches and jumps across the finger by a
+  seeded amount (:func:`~vitac.runtime.sim.layout.sample_snags`).
 - Drop: the band's centre line farther than the sensing region's half-height (+ margin)
   from the pad centre, or the fingers opened wider than the object.
 - Over-tracing: the free end passes the trailing edge of the sensing region.

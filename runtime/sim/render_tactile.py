@@ -114,7 +114,7 @@ def imprint_strip(preset: ObjectPreset, p2m: float, fabric_rows: int) -> tuple[n
     return _imprint_strip(preset.model_dump_json(), float(p2m), int(fabric_rows))
 
 
-@functools.lru_cache(maxsize=6)
+@functools.lru_cache(maxsize=12)
 def _imprint_strip(preset_json: str, p2m: float, fabric_rows: int) -> tuple[np.ndarray, int]:
     preset = ObjectPreset.model_validate_json(preset_json)
     rng = np.random.default_rng(zlib.crc32(preset.name.encode()))

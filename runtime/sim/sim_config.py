@@ -70,6 +70,9 @@ class SimConfig(ConfigModel):
             ``drift_per_slide = drift_gain * mass_per_length / friction`` [m/m].
         drift_creep_m_s_per_kg_m: drift while the gripper holds still, per (kg/m / friction)
             [m^2/(kg s)]: ``creep = drift_creep * mass_per_length / friction`` [m/s].
+        snag_rate_per_m: snags (the object catching and jumping across the finger) per metre
+            slid per unit friction coefficient [1/m].
+        snag_shift_std_m: std of a snag's sudden shift along the pad's ``v`` [m].
         drop_margin_m: the object drops when the band's centre line is farther than the
             sensing region's half-height plus this margin from the pad centre [m].
         grip_clearance_m: the object drops when the right gripper opens wider than the
@@ -115,6 +118,8 @@ class SimConfig(ConfigModel):
     slack_tolerance_m: float = Field(0.001, ge=0, le=0.05)
     drift_gain_m2_kg: float = Field(0.12, ge=0, le=10.0)
     drift_creep_m_s_per_kg_m: float = Field(0.002, ge=0, le=1.0)
+    snag_rate_per_m: float = Field(4.0, ge=0, le=100)
+    snag_shift_std_m: float = Field(0.0012, ge=0, le=0.01)
     drop_margin_m: float = Field(0.0, ge=-0.01, le=0.01)
     grip_clearance_m: float = Field(0.001, ge=0, le=0.02)
     min_hold_length_m: float = Field(0.001, ge=0, le=0.02)

@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from vitac.runtime.errors import InputError, describe_array
-from vitac.runtime.sim.layout import ObjectLayout, sample_layout
+from vitac.runtime.sim.layout import ObjectLayout, sample_layout, sample_snags
 from vitac.runtime.sim.mechanics import Band, PadFrame, band_polygon, imprint_centre, polygon_area
 from vitac.runtime.sim.noise import mix_key
 from vitac.runtime.sim.objects import ObjectPreset, get_preset
@@ -70,8 +70,10 @@ class SimTruth:
         collision: the first collision (one of :data:`COLLISION_KINDS`) or None.
         taut: the traced segment is taut (False after moving back toward ``p_0``).
         drift_m: accumulated 2D hem drift toward the finger opening [m].
-        remaining_m: object length not yet pulled through the fingers ``L - s_c`` [m].
+        remaining_m: object length not yet pulled past the pad centre ``max(0, L - s_c)`` [m].
         event: why the grasp ended / what collided, in words ("" while all is well).
+        snag_m: accumulated sudden shifts from snags along ``+v`` [m] (see
+            :func:`~vitac.runtime.sim.layout.sample_snags`).
     """
 
     time_s: float
@@ -95,6 +97,7 @@ class SimTruth:
     drift_m: float
     remaining_m: float
     event: str = ""
+    snag_m: float = 0.0
 
     def to_dict(self) -> dict[str, float | np.ndarray]:
         """Numeric fields for an episode's ``/sim`` group (booleans as 0/1, collision as 0/1)."""
@@ -149,6 +152,10 @@ class TracingWorld:
         self.seed = int(seed)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xD1]))
         self.layout: ObjectLayout = sample_layout(self.preset, self.config, rng)
+        self.snag_arcs_m, self.snag_shifts_m = sample_snags(
+            self.preset, self.config, np.random.default_rng(np.random.SeedSequence([self.seed, 0x5A])))
+        self._next_snag = 0
+        self._snag = 0.0
         self.time_s = 0.0
         self.steps = 0
         self._s_centre = float(self.config.start_arc_length_m)
@@ -218,7 +225,7 @@ class TracingWorld:
             if arm not in transform_tcp_to_world:
                 raise InputError("transform_tcp_to_world", f"a pose for each arm {ARMS}",
                                  f"keys {sorted(transform_tcp_to_world)}")
-            t = np.asarray(transform_tcp_to_world[arm], dtype=float)
+            t = np.array(transform_tcp_to_world[arm], dtype=float)  # a copy: callers may reuse theirs
             if t.shape != (4, 4) or not np.all(np.isfinite(t)):
                 raise InputError(f"transform_tcp_to_world[{arm!r}]", "finite (4, 4)", describe_array(t))
             tcp[arm] = t
@@ -249,6 +256,10 @@ class TracingWorld:
         if pr.kind == "2d":
             ratio = pr.mass_per_length_kg_m / pr.friction
             self._drift += cfg.drift_gain_m2_kg * ratio * slid + cfg.drift_creep_m_s_per_kg_m * ratio * dt
+        arcs = self.snag_arcs_m
+        while self._next_snag < len(arcs) and arcs[self._next_snag] <= self._s_centre:
+            self._snag += float(self.snag_shifts_m[self._next_snag])
+            self._next_snag += 1
         self._update_band(pad)
 
     def sync(self, transform_tcp_to_world: dict[str, np.ndarray], gripper_openings: np.ndarray) -> None:
@@ -326,8 +337,8 @@ class TracingWorld:
         sigma_c = float((pad.origin - self._p0) @ lay.direction)
         point = pad.to_pad(self._p0 + sigma_c * lay.direction)
         band = Band(point=point, direction=f, width_m=pr.width_m, arc_at_point=self._s_centre, length_m=pr.length_m)
-        if self._drift:
-            band = dataclasses.replace(band, point=point + self._drift * band.normal)
+        if self._drift or self._snag:
+            band = dataclasses.replace(band, point=point + (self._drift + self._snag) * band.normal)
         self._band = band
         half_w, half_h = 0.5 * self.pad.width_m, 0.5 * self.pad.height_m
         # the centre line's extent inside the sensing region (along f, from band.point)
@@ -370,7 +381,8 @@ class TracingWorld:
                         angle_rad=angle, contact_uv_px=uv, contact_pad_m=ab, contact_world=world,
                         p0=self._p0.copy(), holding=self._holding, dropped=self._dropped,
                         over_traced=self._over_traced, collision=self._collision, taut=self._taut,
-                        drift_m=self._drift, remaining_m=pr.length_m - self._s_centre, event=self._event)
+                        drift_m=self._drift, remaining_m=max(0.0, pr.length_m - self._s_centre), event=self._event,
+                        snag_m=self._snag)
 
     # ------------------------------------------------------------------ rendering
     def render_tactile(self) -> np.ndarray:

@@ -81,6 +81,36 @@ def test_band_off_the_edges_gives_centre_line_midpoint_and_band_angle(centre, an
         assert c.minor_px < 0.3 * c.major_px      # elongated along the band
 
 
+def test_photometric_imprints_with_reference_use_colour_within_2px():
+    """GelSight-style colour-shaded indentations (flat middle) are found from the per-colour change."""
+    scenes = _scenes(17, 30, style="photometric")
+    _check_accuracy(scenes, use_reference=True)
+
+
+def test_grey_signal_misses_what_colour_finds_on_photometric_imprints():
+    """With colour off, the grey change of a colour-shaded band loses one flank: colour is what makes it work."""
+    scene = TactileScene(style="photometric", centre=(239.5, 240.0), angle_rad=math.radians(10), width_px=90,
+                         contrast=60, markers=False, gradient=0.5, noise_sd=2.0)
+    img, truth = render_tactile(scene)
+    ref = render_reference(scene)
+    grey = ContactExtractor(ContactConfig(colour=False, close_size=0.0), reference=ref).extract(img)
+    colour = ContactExtractor(reference=ref).extract(img)
+    assert colour is not None and _errors(colour, truth)[0] <= POS_TOL_PX
+    assert grey is None or _errors(grey, truth)[0] > 5 * POS_TOL_PX
+
+
+def test_closing_joins_the_two_flanks_of_a_flat_bottomed_imprint():
+    """Two bright flanks with a dark gap between them give the centre of both once closed, one flank without."""
+    img = np.full((480, 480, 3), 100, np.uint8)
+    img[:, 180:225] = 160                          # left flank, u 180..224
+    img[:, 245:300] = 160                          # right flank, u 245..299 (wider: the larger contour)
+    ref = np.full((480, 480, 3), 100, np.uint8)
+    joined = ContactExtractor(reference=ref).extract(img)
+    apart = ContactExtractor(ContactConfig(close_size=0.0), reference=ref).extract(img)
+    assert joined is not None and abs(joined.u - 239.5) < 2.0
+    assert apart is not None and abs(apart.u - 272.0) < 2.0
+
+
 def test_no_contact_images_give_none():
     """Untouched gels (gradients, markers, noise; with and without a reference) give no contact."""
     rng = np.random.default_rng(15)

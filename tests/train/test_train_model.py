@@ -181,3 +181,23 @@ def test_sinusoidal_embeddings_shapes_and_distinct_positions():
     pos = sinusoidal_2d(3, 4, 16)
     assert pos.shape == (12, 16)
     assert torch.cdist(pos, pos).add(torch.eye(12) * 10).min() > 1e-3
+
+
+def test_inference_graph_exports_to_onnx_opset17_and_matches(tmp_path):
+    """The inference path traces to ONNX opset 17 and onnxruntime reproduces PyTorch (dynamic batch)."""
+    import numpy as np
+    import onnxruntime as ort
+
+    model, cfg = _model()
+    x = _inputs(cfg, b=2)
+    path = tmp_path / "m.onnx"
+    torch.onnx.export(model, x, str(path), opset_version=17, dynamo=False, input_names=["state", "top", "tactile"],
+                      output_names=["actions", "completion"],
+                      dynamic_axes={n: {0: "B"} for n in ("state", "top", "tactile", "actions", "completion")})
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x3 = _inputs(cfg, b=3, seed=1)
+    actions, completion = sess.run(None, {"state": x3[0].numpy(), "top": x3[1].numpy(), "tactile": x3[2].numpy()})
+    with torch.no_grad():
+        ref_a, ref_c = model(*x3)
+    assert np.abs(actions - ref_a.numpy()).max() < 1e-4
+    assert np.abs(completion - ref_c.numpy()).max() < 1e-5

@@ -91,3 +91,19 @@ def test_resume_with_a_different_model_is_refused(synthetic_data, tmp_path):
     t.close()
     with pytest.raises(CheckpointError, match="policy.d_model"):
         Trainer(tiny_config(epochs=2, **{"policy.d_model": 64}), synthetic_data, out, resume=True, progress=False)
+
+
+def test_learning_rate_schedule_warms_up_then_decays_to_the_floor():
+    """Linear warm-up to lr, then cosine to min_lr_ratio·lr at the last step; constant stays flat."""
+    from vitac.train.model import ViTacACT
+    from vitac.train.trainer import build_optimizer
+
+    cfg = tiny_config(**{"optim.lr": 1.0, "optim.lr_backbone": 1.0, "optim.warmup_steps": 10,
+                         "optim.schedule": "cosine", "optim.min_lr_ratio": 0.1})
+    model = ViTacACT(cfg.policy)
+    _, sched = build_optimizer(model, cfg, total_steps=110)
+    f = sched.lr_lambdas[0]
+    assert f(0) == pytest.approx(0.1) and f(9) == pytest.approx(1.0)
+    assert f(10) == pytest.approx(1.0) and f(60) == pytest.approx(0.55) and f(110) == pytest.approx(0.1)
+    _, flat = build_optimizer(model, tiny_config(**{"optim.warmup_steps": 0, "optim.schedule": "constant"}), 100)
+    assert flat.lr_lambdas[0](50) == 1.0

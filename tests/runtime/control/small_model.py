@@ -7,7 +7,7 @@ import numpy as np
 
 
 def export_small_model(out: Path, start_state: np.ndarray) -> Path:
-    """Write ``out`` (.onnx): the small preset, random weights (seed 0), actions ~ start_state +- 0.1 mm."""
+    """Write ``out`` (.onnx): the small preset, random weights (seed 0), actions ~ start_state +- a few 0.1 mm (std floored at 1e-4)."""
     import torch
 
     from vitac.export.pipeline import ExportOptions, build_export, write_model
@@ -20,7 +20,7 @@ def export_small_model(out: Path, start_state: np.ndarray) -> Path:
     model = ViTacACT(cfg.policy).eval()
     rng = np.random.default_rng(0)
     states = [np.asarray(start_state, float) + 1e-4 * rng.standard_normal((40, 16))]
-    stats = NormalisationStats.from_arrays(states, states)
+    stats = NormalisationStats.from_arrays(states, states, std_floor=1e-4)
     extra = {"preprocessing": {c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
              "train_config": cfg.model_dump(mode="json"), "dataset_fingerprint": None}
     art = build_export(model, cfg.policy, stats, extra, ExportOptions(verify=False, quiet=True))

@@ -31,11 +31,37 @@ def test_exported_small_model_runs_stops_and_records(tmp_path, small_onnx):
                                                                                     "warmup_runs": 1})
     assert c.model_metadata()["chunk_size"] == c.policy.chunk_size
     s = c.run_episode(TraceParams(max_duration_s=2.0), timeout=120)
-    assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED), s.fault
+    # Random weights predict random wrist orientations (quaternions are not normalised by the
+    # statistics), so the run may end in a safety stop; it must never be an internal or policy error.
+    if s.state == ControllerState.FAULT:
+        assert s.fault.kind.value in ("contact_lost", "ik_failure", "workspace_limit", "low_manipulability"), s.fault
+    else:
+        assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED)
+    assert s.steps >= 10
     ep = Episode.open(s.path)
-    assert len(ep) == s.steps + (s.state == ControllerState.COMPLETED)
+    assert len(ep) >= s.steps
     assert ep.meta.extra["model"]["chunk_size"] == c.policy.chunk_size
     assert np.all(np.isfinite(ep.action)) and ep.outcome["stop_reason"] == s.stop_reason
     assert s.timing["inference_ms_median"] > 0 and s.timing["starved_steps"] == 0
     assert ep.images("top").shape[1:] == (IMAGE, IMAGE, 3)  # raw frames recorded, not the model's input size
     c.close()
+
+
+def test_replay_reproduces_the_runs_predictions_and_reports_errors(tmp_path, small_onnx, capsys):
+    """`vitac replay` on the run's own episode: finite action/completion errors, recorded predictions reproduced."""
+    import json
+
+    from vitac.cli import main
+
+    c = build_sim_controller("cable", model=small_onnx, episodes_dir=tmp_path, realtime=False, image_size=IMAGE,
+                             config={"sim_inference_latency_s": 0.1}, onnx_config={"providers": ["cpu"],
+                                                                                    "warmup_runs": 1})
+    s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=120)
+    c.close()
+    code = main(["replay", str(s.path), "--model", str(small_onnx), "--every", "4", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] >= 5 and doc["state_space"] == "cartesian"
+    for key in ("right_position_chunk_m", "right_rotation_chunk_rad", "gripper_chunk_m"):
+        assert np.isfinite(doc["errors"][key]["mean"])
+    assert doc["reproduction"]["completion_abs"]["max"] < 0.05

@@ -114,11 +114,14 @@ def test_cli_expert_eval_prints_json_table(capsys):
 
 
 def test_cli_collect_writes_files_and_prints_the_table(tmp_path, capsys):
-    """`vitac sim collect` writes the episode files and prints the outcome table."""
+    """`vitac sim collect` writes labelled episode files (here with JPEG tactile) and prints the table."""
     rc = main(["sim", "collect", "--out", str(tmp_path), "--objects", "cloth", "--episodes", "1",
-               "--image-size", "48", "--tactile-size", "96", "--no-progress"])
+               "--image-size", "48", "--tactile-size", "96", "--tactile-codec", "jpeg", "--no-progress"])
     assert rc == 0
-    assert [p.name for p in list_episodes(tmp_path)] == ["cloth_000.hdf5"]
+    [path] = list_episodes(tmp_path)
+    assert path.name == "cloth_000.hdf5"
+    with Episode.open(path) as ep:
+        assert ep.image_codec("tactile") == "jpeg" and ep.labels is not None
     assert "cloth" in capsys.readouterr().out
 
 

@@ -53,12 +53,12 @@ def _frames(name: str, seed: int, max_s: float = 6.0):
 
 @pytest.mark.parametrize("use_reference", [False, True], ids=["tophat", "reference"])
 def test_extraction_recovers_the_rendered_contact(use_reference):
-    """>= 99 % of frames with contact are recovered within 3 px; frames without contact give None.
+    """>= 99 % of contact frames are recovered within 3 px (and 2 deg); frames without contact give None.
 
     ``tophat``: the extractor's defaults (no reference frame, as the expert and labeller use
     it); ``reference``: with a frame of the untouched gel, as real sensors are used.
     """
-    errors, missed, false_contacts, no_contact_frames = [], 0, 0, 0
+    errors, angle_errors, missed, false_contacts, no_contact_frames = [], [], 0, 0, 0
     for name in PRESETS:
         for seed in (0, 1):
             extractor = None
@@ -72,6 +72,8 @@ def test_extraction_recovers_the_rendered_contact(use_reference):
                         errors.append(math.inf)
                     else:
                         errors.append(float(np.hypot(found.u - truth.contact_uv_px[0], found.v - truth.contact_uv_px[1])))
+                        d = (found.angle_rad - truth.angle_rad + math.pi / 2) % math.pi - math.pi / 2
+                        angle_errors.append(abs(d))
                 else:
                     no_contact_frames += 1
                     false_contacts += found is not None
@@ -80,6 +82,7 @@ def test_extraction_recovers_the_rendered_contact(use_reference):
     rate = float(np.mean(errors <= 3.0))
     assert rate >= 0.99, f"{rate:.3%} within 3 px ({missed} missed, median {np.median(errors):.2f} px)"
     assert no_contact_frames >= 3 * 2 * len(PRESETS) and false_contacts == 0
+    assert np.mean(np.array(angle_errors) <= math.radians(2.0)) >= 0.99  # the imprint's direction too
 
 
 def test_no_contact_renders_give_no_contact():

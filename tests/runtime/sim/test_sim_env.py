@@ -108,3 +108,27 @@ def test_same_seed_and_commands_give_identical_episodes(kin):
     for t, top, tac in outs[1:]:
         assert t.arc_length_m == outs[0][0].arc_length_m and t.offset_m == outs[0][0].offset_m
         assert np.array_equal(top, outs[0][1]) and np.array_equal(tac, outs[0][2])
+
+
+def test_a_sim_episode_runs_where_torch_cannot_be_imported(torch_free):
+    """Environment, stepping and both cameras work in a process where torch is unimportable."""
+    proc = torch_free(
+        """
+        import numpy as np
+        from vitac.runtime.sim.env import SimEnvironment
+        env = SimEnvironment("cloth", seed=0)
+        q = env.q_start.copy()
+        target = env.start_tcp_poses()["right"].copy()
+        for i in range(250):
+            if i % 8 == 0:
+                target[:3, 3] += 0.06 * 8 * env.servo_period * env.world.layout.direction
+                q = env.kinematics.solve_ik({"right": target}, q).q
+                env.robot.command_joints(q)
+                env.cameras["top"].read(); env.cameras["tactile"].read()
+            env.step_servo()
+        t = env.truth()
+        print("ok", t.holding, round(t.arc_length_m, 3))
+        """
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("ok True")

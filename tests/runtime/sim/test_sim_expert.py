@@ -132,8 +132,9 @@ def test_expert_policy_returns_a_valid_chunk():
     policy.reset()
     state = np.concatenate([env.ee_pose(), env.robot.read_state().gripper])
     tactile = env.cameras["tactile"].read().image
-    for _ in range(15):  # past the start ramp (the robot is not stepped: same observation)
+    for _ in range(15):  # past the start ramp (sim time runs, the robot holds still)
         out = policy.predict(state, np.zeros((64, 64, 3), np.uint8), tactile)
+        env.step_for(1 / 30)
     assert out.actions.shape == (6, 16) and out.completion.shape == (6,)
     assert np.all((out.completion >= 0) & (out.completion <= 1)) and np.all(np.diff(out.completion) >= 0)
     np.testing.assert_allclose(np.linalg.norm(out.actions[:, 10:14], axis=1), 1.0, atol=1e-9)
@@ -143,3 +144,28 @@ def test_expert_policy_returns_a_valid_chunk():
     np.testing.assert_allclose(out.actions[:, :7], np.repeat(out.actions[:1, :7], 6, axis=0))
     with pytest.raises(InputError):
         policy.predict(np.zeros(15), np.zeros((64, 64, 3), np.uint8), tactile)
+
+
+def test_expert_policy_traces_closed_loop_executing_chunks():
+    """Executing 5-action chunks of the expert policy through IK traces the shoelace to its end."""
+    from vitac.runtime.sim.collect import _interpolate_and_step
+    from vitac.runtime.spaces import split_cartesian
+    from vitac.runtime.transforms import pose_to_matrix
+
+    env = SimEnvironment("shoelace", 8, sim_config_for(48, TACTILE_PX))
+    kin = env.kinematics
+    policy = ExpertPolicy.for_environment(env, seed=2, chunk_size=10)
+    q_cmd, frame, done = env.q_start.copy(), 0, False
+    while frame < 30 * 20 and not done:
+        state = np.concatenate([env.ee_pose(), env.robot.read_state().gripper])
+        out = policy.predict(state, np.zeros((48, 48, 3), np.uint8), env.cameras["tactile"].read().image)
+        done = bool(out.completion[0] >= 1.0)
+        for action in out.actions[:5]:
+            ee, _ = split_cartesian(action)
+            q_new = kin.solve_ik({"right": pose_to_matrix(ee[7:14])}, q_cmd).q
+            frame += 1
+            _interpolate_and_step(env, q_cmd, q_new, frame / 30.0)
+            q_cmd = q_new
+    truth = env.truth()
+    assert done and truth.holding and truth.collision is None
+    assert truth.arc_length_m >= 0.95 * truth.length_m

@@ -167,3 +167,28 @@ def test_bad_step_inputs_raise_input_errors():
         w.step(DT, {"right": tcp["right"]}, g)
     with pytest.raises(InputError, match="gripper_openings"):
         w.step(DT, tcp, np.zeros(3))
+
+
+def test_truth_contact_agrees_with_the_papers_completion_geometry():
+    """||contact_world - p0|| equals the truth arc length within 1 % (the taut-segment assumption)."""
+    w, tcp = _world("shoelace", 13)
+    for _ in range(6):
+        _move(w, tcp, 0.05 * np.array([0.0, -1.0, 0.0]) + 0.05 * np.array([0.0, 0.0, w.layout.direction[2]]))
+        t = w.truth()
+        assert t.holding and t.contact_present
+        assert np.linalg.norm(t.contact_world - t.p0) == pytest.approx(t.arc_length_m, rel=0.01)
+    d = t.to_dict()
+    assert d["holding"] == 1.0 and d["collision"] == 0.0 and d["contact_world"].shape == (3,)
+
+
+def test_snags_shift_the_object_suddenly_where_seeded():
+    """Sliding past a seeded snag shifts the offset by its amount; none between snags (1D, no pitch)."""
+    w, tcp = _world("rope", 14, pitch_deviation_max_rad=0.0, snag_rate_per_m=100.0)
+    assert len(w.snag_arcs_m) > 3
+    o0, s0 = w.truth().offset_m, w.truth().arc_length_m
+    _move(w, tcp, 0.2 * w.layout.direction, steps=200)
+    t = w.truth()
+    crossed = w.snag_arcs_m <= s0 + 0.2 + 1e-3
+    assert t.snag_m == pytest.approx(float(w.snag_shifts_m[crossed].sum()), abs=1e-12)
+    if t.holding:
+        assert t.offset_m - o0 == pytest.approx(t.snag_m, abs=2e-4)

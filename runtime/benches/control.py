@@ -1,0 +1,193 @@
+"""``vitac bench control [--json] [--model M] [--config paper|small] [--quick]``: the real-time loop's timing.
+
+What runs: the tracing controller in real-time mode on the embedded simulator (servo thread
+at 250 Hz on ``perf_counter`` deadlines, step thread at the model's 30 Hz, inference on its
+own thread), for 30 s (5 s with ``--quick``) per mode, with an ONNX model running
+onnxruntime on one intra-op thread (the "other core"). The model is ``--model``, else the
+``paper``-size model with random weights (``--config small`` for the small one), exported
+once through ``vitac.export`` in a subprocess (needs the ``[train]`` extra) and cached in
+``~/.cache/vitac/bench/``.
+
+The timing, not the model's behaviour, is what is measured: every inference is the real
+ONNX run on the real preprocessed frames, but the actions executed are a slow scripted sway
+of the sliding gripper (hold + 1 cm sinusoid), so a random-weight model cannot end the 30 s
+with a safety stop; deadline faults are off (the misses are counted, not acted on).
+
+Figures, per mode (``async``, then ``sync`` = what a synchronous ACT client does: the loop
+stalls for one inference at every chunk boundary):
+
+- ``*_servo_period``: time between successive commands [ms] (p50, p99, max);
+- ``*_servo_period_deviation``: ``|period - 4 ms|`` [ms] (target p99 <= 1 ms for async);
+- ``*_max_gap`` and ``*_gaps_over_1.5_periods`` (count; target 0 for async);
+- ``*_e2e_latency``: frame capture to the first servo command that used its chunk [ms], on the
+  wall clock;
+- ``*_inference``: onnxruntime time per chunk [ms].
+
+Figures measured on a loaded machine are not comparable with a quiet one: the report
+carries ``os.getloadavg()`` at the start and the end.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
+from vitac.runtime.errors import ModelError
+from vitac.runtime.policy_base import Policy, PolicyOutput
+
+__all__ = ["run", "SwayPolicy", "cached_random_model"]
+
+_EXPORT_SNIPPET = textwrap.dedent('''
+    import sys, numpy as np, torch
+    from vitac.export.pipeline import ExportOptions, build_export, write_model
+    from vitac.train.configuration import preset
+    from vitac.train.model import ViTacACT
+    from vitac.train.normalisation import NormalisationStats
+    torch.manual_seed(0)
+    cfg = preset(sys.argv[1])
+    model = ViTacACT(cfg.policy).eval()
+    rng = np.random.default_rng(0)
+    states = [0.3 + 0.05 * rng.standard_normal((64, 16))]
+    stats = NormalisationStats.from_arrays(states, states)
+    extra = {"preprocessing": {c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
+             "train_config": cfg.model_dump(mode="json"), "dataset_fingerprint": None}
+    art = build_export(model, cfg.policy, stats, extra, ExportOptions(verify=False, quiet=True))
+    write_model(art.model, sys.argv[2])
+''')
+
+
+def _log(text: str) -> None:
+    print(f"[bench control] {text}", file=sys.stderr, flush=True)
+
+
+def cached_random_model(config: str) -> Path:
+    """A random-init ``config``-size model exported once (subprocess, needs the [train] extra).
+
+    Raises:
+        ModelError: the export failed (the message says to pass ``--model``).
+    """
+    cache = Path(os.environ.get("VITAC_CACHE", Path.home() / ".cache" / "vitac")) / "bench"
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"{config}_random_seed0.onnx"
+    if path.is_file():
+        return path
+    _log(f"exporting a random-weight {config} model to {path} (once)")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp) / path.name
+        proc = subprocess.run([sys.executable, "-c", _EXPORT_SNIPPET, config, str(tmp_path)], capture_output=True,
+                              text=True, timeout=1800)
+        if proc.returncode != 0 or not tmp_path.is_file():
+            raise ModelError(f"could not export a {config} model for the bench (is the [train] extra installed?); "
+                             f"pass --model FILE instead. {proc.stderr[-800:]}")
+        os.replace(tmp_path, path)
+    return path
+
+
+class SwayPolicy(Policy):
+    """Runs a real policy for its cost; returns a slow sway of the sliding TCP as the chunk.
+
+    Args:
+        inner: the policy whose ``predict`` is timed (its output is discarded after a finiteness check).
+        amplitude: sway amplitude along world y [m].
+        period_s: sway period [s].
+    """
+
+    def __init__(self, inner: Policy, amplitude: float = 0.01, period_s: float = 4.0):
+        self.inner = inner
+        self.state_space, self.chunk_size, self.fps = "cartesian", inner.chunk_size, inner.fps
+        self.preprocessing = getattr(inner, "preprocessing", {})
+        self.metadata = getattr(inner, "metadata", None)
+        self.amplitude, self.period_s = amplitude, period_s
+        self._origin: np.ndarray | None = None
+        self.calls = 0
+
+    def reset(self) -> None:
+        self._origin = None
+        self.calls = 0
+
+    def predict(self, state, top, tactile) -> PolicyOutput:
+        out = self.inner.predict(state, top, tactile)
+        if not (np.all(np.isfinite(out.actions)) and np.all(np.isfinite(out.completion))):
+            raise ModelError("the benchmarked model produced non-finite outputs")
+        state = np.asarray(state, float)
+        if self._origin is None:
+            self._origin = state.copy()
+        k = self.chunk_size
+        steps = self.calls_to_step(state)
+        t = (steps + np.arange(k)) / self.fps
+        a = np.repeat(self._origin[None], k, axis=0)
+        a[:, 8] += self.amplitude * np.sin(2 * np.pi * t / self.period_s)
+        self.calls += 1
+        return PolicyOutput(a, np.zeros(k))
+
+    def calls_to_step(self, state: np.ndarray) -> float:
+        """The policy step of this observation (from the wall clock since the first call)."""
+        now = time.perf_counter()
+        if self.calls == 0:
+            self._t0 = now
+        return (now - self._t0) * self.fps
+
+
+def _mode(model_policy: Policy, mode: str, seconds: float, tmp: Path) -> dict:
+    from vitac.runtime.control import TraceParams, build_sim_controller
+
+    cfg = {"inference_mode": mode, "deadline_fault": False, "contact_lost_frames": 10 ** 6,
+           "max_duration_s": seconds, "manipulability_floor_ratio": 0.0, "record": True}
+    c = build_sim_controller("cable", model=SwayPolicy(model_policy), episodes_dir=tmp / mode, realtime=True,
+                             config=cfg)
+    try:
+        _log(f"{mode}: running {seconds:g} s in real time")
+        summary = c.run_episode(TraceParams(max_duration_s=seconds), timeout=seconds + 600)
+        run = c._run
+        return {"periods_ms": np.asarray(run.deadlines.periods, float) * 1e3,
+                "e2e_ms": np.asarray(run.e2e_wall_samples, float) * 1e3,
+                "inference_ms": np.asarray(run.inference_samples, float) * 1e3,
+                "summary": summary}
+    finally:
+        c.close()
+
+
+def run(options: BenchOptions) -> BenchReport:
+    """Run the bench (module docstring)."""
+    from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
+
+    config = options.config or "paper"
+    model = Path(options.model) if options.model else cached_random_model(config)
+    seconds = 5.0 if options.quick else 30.0
+    if options.repeats:
+        seconds = float(options.repeats)
+    policy = OnnxPolicy.load(model, OnnxPolicyConfig(providers=["cpu"], intra_op_threads=1, warmup_runs=2))
+    load0 = os.getloadavg()
+    report = BenchReport("control", config={
+        "model": str(model), "model_config": config if not options.model else "given", "seconds_per_mode": seconds,
+        "servo_rate_hz": 250.0, "policy_rate_hz": policy.fps, "chunk_size": policy.chunk_size,
+        "onnx_intra_op_threads": 1, "loadavg_start": [round(x, 2) for x in load0],
+        "actions": "scripted sway (timing bench: the model's outputs are computed and discarded)"})
+    with tempfile.TemporaryDirectory(prefix="vitac-bench-control-") as tmp:
+        results = {mode: _mode(policy, mode, seconds, Path(tmp)) for mode in ("async", "sync")}
+    report.config["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    period = 4.0
+    for mode, r in results.items():
+        p = r["periods_ms"]
+        report.results.append(summarise(f"{mode}_servo_period", p, "ms"))
+        report.results.append(summarise(f"{mode}_servo_period_deviation", np.abs(p - period), "ms"))
+        report.results.append(figure(f"{mode}_max_gap", float(p.max()), "ms"))
+        report.results.append(figure(f"{mode}_gaps_over_1.5_periods", int((p > 1.5 * period).sum()), "count",
+                                     of=int(p.size)))
+        if r["e2e_ms"].size:
+            report.results.append(summarise(f"{mode}_e2e_latency", r["e2e_ms"], "ms"))
+        if r["inference_ms"].size:
+            report.results.append(summarise(f"{mode}_inference", r["inference_ms"], "ms"))
+        s = r["summary"]
+        report.results.append(figure(f"{mode}_starved_steps", s.timing.get("starved_steps", 0), "count"))
+    a, s_ = results["async"]["periods_ms"], results["sync"]["periods_ms"]
+    report.baselines.append(figure("sync_max_gap", float(s_.max()), "ms", source="measured in this run"))
+    report.results.append(figure("sync_over_async_max_gap", float(s_.max()) / max(float(a.max()), 1e-9), "x"))
+    return report

@@ -1,0 +1,108 @@
+"""The ONNX metadata schema: round trip, validation naming keys, and the torch-free header reader."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from onnx import TensorProto, helper
+
+from vitac.export.metadata import build_metadata
+from vitac.runtime.model_metadata import (METADATA_KEY, SCHEMA_KEY, SCHEMA_VERSION, MetadataError, ModelMetadata,
+                                          UnknownSchemaError, metadata_props, parse_metadata_props,
+                                          read_onnx_header)
+from vitac.runtime.spaces import JOINT_NAMES
+
+
+def _metadata(state_space="cartesian", size=(64, 48)) -> ModelMetadata:
+    stats = {k: np.full(16, 0.5 if k.endswith("std") else 0.1) for k in
+             ("state_mean", "state_std", "action_mean", "action_std")}
+    pre = {c: {"crop": None, "size": list(size), "interpolation": "area"} for c in ("top", "tactile")}
+    return build_metadata(policy_config={"chunk_size": 20, "fps": 15.0, "state_space": state_space},
+                          train_config={"epochs": 3}, preprocessing=pre, stats=stats, precision="fp32", opset=17,
+                          ir_version=8, source="ckpt", dataset_fingerprint="sha256:0", exporter="dynamo",
+                          torch_version="x")
+
+
+def _doc(**changes) -> dict:
+    doc = json.loads(_metadata().to_json())
+    for dotted, value in changes.items():
+        node = doc
+        *parents, last = dotted.split(".")
+        for p in parents:
+            node = node[p]
+        if value is None:
+            del node[last]
+        else:
+            node[last] = value
+    return doc
+
+
+def test_metadata_round_trips_through_metadata_props():
+    """metadata_props -> parse_metadata_props gives back the same document."""
+    md = _metadata("joint")
+    back = parse_metadata_props(metadata_props(md))
+    assert back == md
+    assert back.state_names == list(JOINT_NAMES) and back.fps == 15.0 and back.chunk_size == 20
+
+
+@pytest.mark.parametrize("key,value,named", [
+    ("chunk_size", None, "chunk_size"),
+    ("normalisation.state_mean", [0.0] * 15, "normalisation.state_mean"),
+    ("cameras.tactile.preprocessing", None, "cameras.tactile.preprocessing"),
+    ("export.precision", "fp8", "export.precision"),
+])
+def test_missing_or_invalid_key_is_named(key, value, named):
+    """A missing or mistyped key raises MetadataError whose .key is the dotted path."""
+    props = {SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(_doc(**{key: value}))}
+    with pytest.raises(MetadataError) as info:
+        parse_metadata_props(props, "m.onnx")
+    assert info.value.key == named and "m.onnx" in str(info.value)
+
+
+def test_inconsistent_documents_are_refused():
+    """Names that are not the state space's, a camera size that differs from its resize, or a lost camera fail."""
+    bad_names = _doc(state_names=list(JOINT_NAMES))
+    bad_size = _doc(**{"cameras.top.height": 99})
+    no_camera = _doc(**{"cameras.tactile": None})
+    for doc, text in ((bad_names, "state_names"), (bad_size, "does not match"), (no_camera, "tactile")):
+        with pytest.raises(MetadataError, match=text):
+            parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(doc)})
+
+
+def test_additive_keys_are_accepted_within_a_schema_version():
+    """An extra key from a newer exporter of the same schema is kept, not refused (the versioning rule)."""
+    doc = _doc(future_key={"x": 1})
+    md = parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(doc)})
+    assert md.model_dump()["future_key"] == {"x": 1}
+
+
+def test_unknown_or_absent_schema_is_refused():
+    """A foreign schema version or none at all raises UnknownSchemaError."""
+    with pytest.raises(UnknownSchemaError, match="vitac-policy/2"):
+        parse_metadata_props({SCHEMA_KEY: "vitac-policy/2", METADATA_KEY: "{}"})
+    with pytest.raises(UnknownSchemaError, match="not a vitac-tracing export"):
+        parse_metadata_props({})
+
+
+def test_header_reader_agrees_with_onnx():
+    """read_onnx_header gives the IR version, opsets and metadata_props that onnx wrote."""
+    graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "g",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["batch", 3])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, ["batch", 3])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17), helper.make_opsetid("com.x", 1)],
+                              producer_name="p", producer_version="1.0")
+    model.ir_version = 8
+    helper.set_model_props(model, {"a": "1", "vitac_schema": "vitac-policy/1", "unicode": "µm ✓"})
+    header = read_onnx_header(model.SerializeToString())
+    assert header.ir_version == 8
+    assert header.opsets == {"": 17, "com.x": 1}
+    assert header.metadata_props == {"a": "1", "vitac_schema": "vitac-policy/1", "unicode": "µm ✓"}
+    assert header.producer == "p 1.0" and header.graph_bytes == len(graph.SerializeToString())
+
+
+@pytest.mark.parametrize("data", [b"", b"hello world", b"\x08\x08", bytes(range(256))])
+def test_header_reader_rejects_non_onnx_bytes(data):
+    """Bytes that are not a ModelProto with an IR version and a graph raise ValueError."""
+    with pytest.raises(ValueError):
+        read_onnx_header(data)

@@ -1,0 +1,82 @@
+"""The Table I ablation runner: its plan (dry run), resumable execution, and the table/results/figure writer."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from vitac.runtime.errors import InputError
+from vitac.runtime.evaluation import evaluation_document
+from vitac.runtime.outcome import TrialResult, wilson_interval
+from vitac.train.ablation import (VARIANTS, AblationError, AblationPlan, Step, format_ablation_table, main,
+                                  plan_ablation, run_plan, write_outputs)
+from vitac.train.configuration import ABLATIONS
+
+
+def test_dry_run_prints_one_collection_and_four_steps_per_variant_in_table_order(capsys, tmp_path):
+    """--dry-run prints collect once, then train/export/eval per variant in Table I order with its switch."""
+    assert main(["--dry-run", "--out", str(tmp_path), "--episodes", "3", "--epochs", "4", "--trials", "2",
+                 "--image-size", "64"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 + 3 * 6
+    assert lines[0].startswith("vitac sim collect") and "--episodes 3" in lines[0] and "--image-size 64" in lines[0]
+    trains = [ln for ln in lines if ln.startswith("vitac train")]
+    assert [ln.split("--out ")[1].split()[0].rsplit("/", 1)[1] for ln in trains] == list(VARIANTS)
+    for ln, (v, switch) in zip(trains, VARIANTS.items()):
+        assert ("--ablation " + switch in ln) if switch else "--ablation" not in ln
+        assert "--epochs 4" in ln and f"--data {tmp_path}/data" in ln and "policy.top_size=[64, 64]" in ln
+    evals = [ln for ln in lines if ln.startswith("vitac eval")]
+    assert all("--trials 2 --seed 0" in ln for ln in evals)
+    assert not list(tmp_path.iterdir())  # a dry run writes nothing
+
+
+def test_variants_are_the_training_ablation_switches():
+    """Every non-'ours' variant names a switch of train/configuration.ABLATIONS, and all five are covered."""
+    assert {s for s in VARIANTS.values() if s} == set(ABLATIONS)
+
+
+def test_plan_refuses_unknown_variants_and_bad_counts(tmp_path):
+    """Unknown variant names and non-positive counts are InputErrors naming the option."""
+    with pytest.raises(InputError, match="--variants"):
+        plan_ablation(tmp_path, variants="ours,no_smell")
+    with pytest.raises(InputError, match="--trials"):
+        plan_ablation(tmp_path, trials=0)
+    plan = plan_ablation(tmp_path, variants="no_tactile,ours", trials=25)
+    assert plan.variants == ("no_tactile", "ours") and "--trials 25" in plan.steps[-1].shell()
+
+
+def test_run_plan_skips_finished_steps_and_names_a_failing_one(tmp_path):
+    """A step whose output exists is skipped; a failing command raises AblationError with its command line."""
+    done = tmp_path / "done.json"
+    done.write_text("{}")
+    plan = AblationPlan(tmp_path, (), (Step("skipped", ("report", "/definitely/not/here"), done),
+                                       Step("eval:x", ("report", str(tmp_path / "missing")), tmp_path / "x.json")), {})
+    logs: list[str] = []
+    with pytest.raises(AblationError, match="eval:x failed with exit status 1: vitac report"):
+        run_plan(plan, log=logs.append)
+    assert "done already" in logs[0]
+
+
+def _doc(successes: int, n: int = 8) -> dict:
+    trials = [TrialResult("cable" if i % 2 else "towel", i, "success" if i < successes else "object_dropping",
+                          1.0 if i < successes else 0.5, 6.0 + 0.1 * i if i < successes else None, 7.0)
+              for i in range(n)]
+    return evaluation_document([t.to_dict() for t in trials])
+
+
+def test_outputs_hold_the_table_results_and_figure(tmp_path):
+    """write_outputs writes table.md in Table I layout, results.json with every variant, and ablation.png."""
+    results = {"no_tactile": _doc(3), "ours": _doc(6)}
+    written = write_outputs(tmp_path, results, {"objects": "seen", "seed": 0, "config": "small"},
+                            {"ours": ["vitac train ..."]}, {"train:ours": 1.0})
+    table = Path(written["table"]).read_text()
+    lo, hi = wilson_interval(6, 8)
+    assert f"| **Ours** | 75.0% [{100 * lo:.1f}, {100 * hi:.1f}] | 0/8 | 0/8 | 0/8 | 2/8 |" in table
+    assert "| w/o Tactile | 37.5%" in table
+    doc = json.loads(Path(written["results"]).read_text())
+    assert list(doc["variants"]) == ["no_tactile", "ours"]
+    assert doc["variants"]["ours"]["overall"]["counts"]["success"] == 6
+    assert doc["variants"]["ours"]["commands"] == ["vitac train ..."]
+    assert Path(written["plot"]).read_bytes()[:4] == b"\x89PNG"
+    assert format_ablation_table(results).splitlines()[0].startswith("| Methods | Success rate (Wilson 95% CI)")

@@ -1,0 +1,389 @@
+"""The paper's ablation (Table I) in simulation: collect once, train six variants, export, evaluate, tabulate.
+
+``make ablation`` (or ``python -m vitac.train.ablation --out ablation``) runs, as plain
+``vitac`` sub-commands in child processes (so ``--dry-run`` prints exactly what runs):
+
+1. ``vitac sim collect`` -- one set of expert demonstrations of the seen objects
+   (``--episodes`` per object; the paper: 25 x 4 = 100 demonstrations, section V-A);
+2. per variant, ``vitac train --config small|paper [--ablation NAME]`` on that same data;
+3. ``vitac export`` of the best checkpoint (lowest validation loss);
+4. ``vitac eval`` with ``--trials`` seeded trials per object (default 25 x 4 = 100 per
+   variant; the paper ran 10 x 4) on evaluation seeds disjoint from the collection's;
+
+then writes ``OUT/table.md`` (Table I layout plus success time and completion ratio),
+``OUT/results.json`` (every variant's table, its commands and settings) and
+``OUT/ablation.png`` (paper Fig. 6: success rate with Wilson 95 % bars, completion ratio,
+success time, one bar per variant).
+
+Variants (paper Table I, :data:`vitac.train.configuration.ABLATIONS`): ``ours``,
+``joint_space`` (14 joints + 2 grippers as state/action), ``no_vision``, ``no_tactile``,
+``no_centre_loss`` (plain L1 instead of the centre-weighted L1, eq. 5), ``no_task_loss``
+(no completion head, eq. 9-10: the run stops at the maximum duration).
+
+Cost: the ``small`` preset trains 100 demonstrations in about half an hour on a 2-core CPU,
+so the full CPU run takes hours. Reduced runs: ``--episodes``, ``--epochs``, ``--trials``,
+``--image-size``, ``--max-duration``, ``--variants``. Steps whose output exists are skipped
+(``--force`` redoes them), so an interrupted run continues where it stopped. On a GPU,
+``--config paper --device cuda`` trains the paper-size variants (480² images, chunk 60;
+15,000 epochs unless ``--epochs``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from vitac.runtime.errors import InputError, VitacError
+
+__all__ = ["VARIANTS", "VARIANT_LABELS", "AblationPlan", "Step", "plan_ablation", "run_plan", "write_outputs",
+           "format_ablation_table", "add_arguments", "run", "main"]
+
+#: Variants in the row order of the paper's Table I; None = no override ("Ours").
+VARIANTS: dict[str, str | None] = {
+    "joint_space": "joint_space",
+    "no_vision": "no_vision",
+    "no_tactile": "no_tactile",
+    "no_centre_loss": "no_centre_loss",
+    "no_task_loss": "no_task_loss",
+    "ours": None,
+}
+
+#: Row names as printed in the paper.
+VARIANT_LABELS: dict[str, str] = {
+    "joint_space": "Joint Space", "no_vision": "w/o Vision", "no_tactile": "w/o Tactile",
+    "no_centre_loss": "w/o Center Loss", "no_task_loss": "w/o Task Loss", "ours": "Ours",
+}
+
+
+class AblationError(VitacError):
+    """A step of the ablation failed (its command and exit status are in the message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One command of the plan.
+
+    Attributes:
+        name: ``collect``, ``train:<variant>``, ``export:<variant>`` or ``eval:<variant>``.
+        argv: the ``vitac`` arguments (run as ``python -m vitac ARGV``).
+        output: the file whose existence means the step is done (the command's own output, or
+            a ``.done`` mark the runner writes after a command whose output is a directory).
+    """
+
+    name: str
+    argv: tuple[str, ...]
+    output: Path
+
+    def command(self) -> list[str]:
+        """The full command line."""
+        return [sys.executable, "-m", "vitac", *self.argv]
+
+    def shell(self) -> str:
+        """The command as one shell line (``vitac ...``)."""
+        return "vitac " + " ".join(shlex.quote(a) for a in self.argv)
+
+
+@dataclasses.dataclass(frozen=True)
+class AblationPlan:
+    """The steps of one ablation run and where its results go.
+
+    Attributes:
+        out: the output directory.
+        variants: variant names in table order.
+        steps: the commands, in run order.
+        settings: the options that shaped the plan (recorded in results.json).
+    """
+
+    out: Path
+    variants: tuple[str, ...]
+    steps: tuple[Step, ...]
+    settings: dict[str, Any]
+
+    def eval_json(self, variant: str) -> Path:
+        """The ``vitac eval --out`` document of ``variant``."""
+        return self.out / "eval" / f"{variant}.json"
+
+
+def _parse_variants(text: str | Sequence[str]) -> tuple[str, ...]:
+    names = [s.strip() for s in text.split(",")] if isinstance(text, str) else list(text)
+    names = [n for n in names if n]
+    if names == ["all"] or not names:
+        return tuple(VARIANTS)
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        raise InputError("--variants", f"names among {list(VARIANTS)} (or 'all')", repr(unknown))
+    return tuple(v for v in VARIANTS if v in names)  # table order
+
+
+def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", objects: str = "seen",
+                  episodes: int = 25, epochs: int | None = None, trials: int = 25, seed: int = 0,
+                  config: str = "small", image_size: int | None = None, collect_size: int | None = None,
+                  max_duration_s: float | None = None, workers: int = 1, device: str | None = None,
+                  batch_size: int | None = None, exporter: str = "torchscript",
+                  extra_train: Sequence[str] = ()) -> AblationPlan:
+    """Build (not run) the ablation's commands.
+
+    Args:
+        out: output directory (``data/``, ``runs/<v>/``, ``models/<v>.onnx``, ``eval/<v>.json``).
+        variants: comma-separated names or ``all`` (:data:`VARIANTS`).
+        objects: objects to collect and evaluate (``seen`` = the paper's four).
+        episodes: demonstrations per object (paper: 25).
+        epochs: training epochs (None = the preset's: small 300, paper 15,000).
+        trials: evaluation trials per object (>= 25 gives >= 100 per variant on 4 objects).
+        seed: base seed of the collection, the training and the evaluation.
+        config: ``small`` (CPU) or ``paper`` (480², chunk 60; a GPU).
+        image_size: network input side [px] (None = the preset's: small 96, paper 480).
+        collect_size: rendered image side of the demonstrations [px] (None = ``image_size``
+            or the preset's).
+        max_duration_s: longest evaluation trial in simulated time [s] (None = 60).
+        workers: processes for collection and evaluation.
+        device: training device (``cpu``, ``cuda``, ``auto``; None = the preset's ``auto``).
+        batch_size: training batch size override.
+        exporter: ``vitac export --exporter`` (``torchscript`` is the fast one).
+        extra_train: further ``vitac train`` arguments (``--set KEY=VALUE`` ...).
+
+    Raises:
+        InputError: unknown variants or config, non-positive counts.
+    """
+    if config not in ("small", "paper"):
+        raise InputError("--config", "'small' or 'paper'", repr(config))
+    for name, value in (("--episodes", episodes), ("--trials", trials), ("--workers", workers)):
+        if int(value) < 1:
+            raise InputError(name, ">= 1", repr(value))
+    if epochs is not None and int(epochs) < 1:
+        raise InputError("--epochs", ">= 1", repr(epochs))
+    if image_size is not None and int(image_size) < 16:
+        raise InputError("--image-size", ">= 16 px", repr(image_size))
+    names = _parse_variants(variants)
+    out = Path(out)
+    preset_size = 96 if config == "small" else 480
+    net = int(image_size) if image_size is not None else preset_size
+    render = int(collect_size) if collect_size is not None else net
+    data = out / "data"
+    steps = [Step("collect", ("sim", "collect", "--out", str(data), "--objects", objects, "--episodes",
+                              str(episodes), "--seed", str(seed), "--image-size", str(render), "--workers",
+                              str(workers), "--no-progress"), data / "collect.done")]
+    for v in names:
+        run_dir = out / "runs" / v
+        train = ["train", "--data", str(data), "--out", str(run_dir), "--config", config, "--seed", str(seed),
+                 "--no-progress"]
+        if VARIANTS[v] is not None:
+            train += ["--ablation", VARIANTS[v]]
+        if epochs is not None:
+            train += ["--epochs", str(epochs)]
+        if batch_size is not None:
+            train += ["--batch-size", str(batch_size)]
+        if device is not None:
+            train += ["--device", device]
+        if net != preset_size:
+            train += ["--set", f"policy.top_size=[{net}, {net}]", "--set", f"policy.tactile_size=[{net}, {net}]"]
+        train += list(extra_train)
+        steps.append(Step(f"train:{v}", tuple(train), run_dir / "train.done"))
+        model = out / "models" / f"{v}.onnx"
+        steps.append(Step(f"export:{v}", ("export", str(run_dir), "--out", str(model), "--data", str(data),
+                                          "--exporter", exporter, "--quiet"), model))
+        ev = ["eval", "--model", str(model), "--objects", objects, "--trials", str(trials), "--seed", str(seed),
+              "--workers", str(workers), "--image-size", str(render), "--out", str(out / "eval" / f"{v}.json"),
+              "--no-progress"]
+        if max_duration_s is not None:
+            ev += ["--max-duration", str(max_duration_s)]
+        steps.append(Step(f"eval:{v}", tuple(ev), out / "eval" / f"{v}.json"))
+    settings = {"variants": list(names), "objects": objects, "episodes": episodes, "epochs": epochs,
+                "trials": trials, "seed": seed, "config": config, "image_size": net, "collect_size": render,
+                "max_duration_s": max_duration_s, "workers": workers, "device": device, "batch_size": batch_size,
+                "exporter": exporter, "extra_train": list(extra_train)}
+    return AblationPlan(out, names, tuple(steps), settings)
+
+
+def run_plan(plan: AblationPlan, force: bool = False, log=print) -> dict[str, float]:
+    """Run the plan's steps in order, skipping those whose output exists (unless ``force``).
+
+    Returns:
+        step name -> wall time [s] of the steps that ran.
+
+    Raises:
+        AblationError: a step exited non-zero (its command and status are named).
+    """
+    plan.out.mkdir(parents=True, exist_ok=True)
+    times: dict[str, float] = {}
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    for i, step in enumerate(plan.steps, 1):
+        if step.output.exists() and not force:
+            log(f"[ablation {i}/{len(plan.steps)}] {step.name}: done already ({step.output})")
+            continue
+        log(f"[ablation {i}/{len(plan.steps)}] {step.name}: {step.shell()}")
+        t0 = time.perf_counter()
+        proc = subprocess.run(step.command(), env=env)
+        times[step.name] = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise AblationError(f"step {step.name} failed with exit status {proc.returncode}: {step.shell()}")
+        if step.output.suffix == ".done":  # commands whose output is a directory: mark completion
+            step.output.parent.mkdir(parents=True, exist_ok=True)
+            step.output.write_text(json.dumps({"command": step.shell(), "wall_s": times[step.name]}))
+        log(f"[ablation {i}/{len(plan.steps)}] {step.name}: {times[step.name]:.0f} s")
+    return times
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def format_ablation_table(results: Mapping[str, Mapping[str, Any]]) -> str:
+    """Markdown table in the layout of the paper's Table I, plus success time and completion ratio.
+
+    Args:
+        results: variant -> ``vitac eval`` document (``overall`` entry used).
+    """
+    head = ("| Methods | Success rate (Wilson 95% CI) | Robot collision | Early stopping | Over-tracing "
+            "| Object dropping | Success time [s] | Completion ratio |")
+    lines = [head, "|" + "---|" * 8]
+    for v, doc in results.items():
+        s = doc["overall"]
+        n = s["n"]
+        lo, hi = s["success_interval"]
+        rate = f"{_pct(s['success_rate'])}% [{_pct(lo)}, {_pct(hi)}]"
+        c = s["counts"]
+        t = s.get("success_time_mean_s")
+        t_s = "-" if t is None else f"{t:.1f} ± {s.get('success_time_sd_s') or 0.0:.1f}"
+        cr = s.get("completion_ratio_mean")
+        cr_s = "-" if cr is None else f"{cr:.3f} ± {s.get('completion_ratio_sd') or 0.0:.3f}"
+        name = VARIANT_LABELS.get(v, v)
+        if v == "ours":
+            name = f"**{name}**"
+        lines.append(f"| {name} | {rate} | {c['robot_collision']}/{n} | {c['early_stopping']}/{n} | "
+                     f"{c['over_tracing']}/{n} | {c['object_dropping']}/{n} | {t_s} | {cr_s} |")
+    return "\n".join(lines)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], settings: Mapping[str, Any] | None = None,
+                  commands: Mapping[str, Sequence[str]] | None = None, times: Mapping[str, float] | None = None,
+                  plot: bool = True) -> dict[str, Path]:
+    """Write ``table.md``, ``results.json`` and (if matplotlib is there) ``ablation.png`` into ``out``.
+
+    Args:
+        results: variant -> ``vitac eval`` document, in table order.
+        settings: the plan's settings (recorded).
+        commands: variant -> the shell lines that produced it.
+        times: step -> wall time [s].
+        plot: write the figure; a missing matplotlib is reported, not fatal.
+
+    Returns:
+        what was written: ``{"table": path, "results": path, "plot": path}`` (no ``plot`` when skipped).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not results:
+        raise InputError("results", "at least one evaluated variant", "none")
+    s = dict(settings or {})
+    n = {v: doc["overall"]["n"] for v, doc in results.items()}
+    md = ["# Ablation (paper Table I) in simulation", "",
+          f"Evaluation: {', '.join(f'{VARIANT_LABELS.get(v, v)} n={k}' for v, k in n.items())} trials "
+          f"(objects {s.get('objects', '?')}, seed {s.get('seed', '?')}); training: preset {s.get('config', '?')}, "
+          f"{s.get('episodes', '?')} demonstrations per object, epochs {s.get('epochs') or 'preset'}, "
+          f"image {s.get('image_size', '?')} px.", "",
+          format_ablation_table(results), "",
+          "Success rate with the Wilson 95 % interval; failure columns are counts over the trials; success time "
+          "over successful trials (mean ± sd); completion ratio ||p_T - p_0|| / L over all trials (mean ± sd). "
+          "Simulator ground truth (mechanism-level simulator, not a physics engine), not the real robot.", ""]
+    for v, doc in results.items():
+        objs = doc.get("objects", {})
+        if objs:
+            md.append(f"- {VARIANT_LABELS.get(v, v)}: " + ", ".join(
+                f"{o} {_pct(e['success_rate'])}% ({e['counts']['success']}/{e['n']})" for o, e in objs.items()))
+    written = {"table": out / "table.md", "results": out / "results.json"}
+    _atomic_write(written["table"], "\n".join(md) + "\n")
+    doc = {"settings": s, "variants": {v: {"label": VARIANT_LABELS.get(v, v), "overall": d["overall"],
+                                           "objects": d.get("objects", {}),
+                                           "commands": list((commands or {}).get(v, [])),
+                                           "model": d.get("model")} for v, d in results.items()},
+           "times_s": dict(times or {})}
+    _atomic_write(written["results"], json.dumps(doc, indent=1))
+    if plot:
+        from vitac.runtime.eval_plot import PlotUnavailable, plot_outcomes
+
+        try:
+            written["plot"] = plot_outcomes({VARIANT_LABELS.get(v, v): d["overall"] for v, d in results.items()},
+                                            out / "ablation.png", title="Ablation (Table I) in simulation")
+        except PlotUnavailable as exc:
+            print(f"ablation: no figure: {exc}", file=sys.stderr)
+    return written
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("ablation"), help="output directory (default ablation/)")
+    parser.add_argument("--variants", default="all", help=f"comma-separated among {', '.join(VARIANTS)} (default all)")
+    parser.add_argument("--objects", default="seen", help="objects to collect and evaluate (default seen)")
+    parser.add_argument("--episodes", type=int, default=25, help="demonstrations per object (default 25, the paper's)")
+    parser.add_argument("--epochs", type=int, default=None, help="training epochs (default: the preset's)")
+    parser.add_argument("--steps", type=int, default=None, dest="epochs_alias",
+                        help="alias of --epochs (the trainer counts epochs)")
+    parser.add_argument("--trials", type=int, default=25, help="evaluation trials per object (default 25: 100 per variant)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--config", choices=["small", "paper"], default="small", help="training preset (default small)")
+    parser.add_argument("--image-size", type=int, default=None, help="network input side [px] (default: the preset's)")
+    parser.add_argument("--collect-size", type=int, default=None, help="rendered side of the demonstrations [px]")
+    parser.add_argument("--max-duration", type=float, default=None, help="longest evaluation trial, sim time [s]")
+    parser.add_argument("--workers", type=int, default=1, help="processes for collection and evaluation")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="training device")
+    parser.add_argument("--batch-size", type=int, default=None, help="training batch size")
+    parser.add_argument("--exporter", choices=["dynamo", "torchscript"], default="torchscript",
+                        help="vitac export --exporter (default torchscript, the fast one)")
+    parser.add_argument("--train-arg", action="append", default=[], metavar="ARG",
+                        help="extra `vitac train` argument (repeatable), e.g. --train-arg=--set=optim.lr=1e-4")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    parser.add_argument("--force", action="store_true", help="redo steps whose output exists")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, run (unless ``--dry-run``) and tabulate; returns the exit status."""
+    epochs = args.epochs if args.epochs is not None else args.epochs_alias
+    plan = plan_ablation(args.out, variants=args.variants, objects=args.objects, episodes=args.episodes,
+                         epochs=epochs, trials=args.trials, seed=args.seed, config=args.config,
+                         image_size=args.image_size, collect_size=args.collect_size, max_duration_s=args.max_duration,
+                         workers=args.workers, device=args.device, batch_size=args.batch_size,
+                         exporter=args.exporter, extra_train=args.train_arg)
+    if args.dry_run:
+        for step in plan.steps:
+            print(step.shell())
+        return 0
+    times = run_plan(plan, force=args.force, log=lambda m: print(m, file=sys.stderr, flush=True))
+    results = {v: json.loads(plan.eval_json(v).read_text()) for v in plan.variants}
+    commands = {v: [s.shell() for s in plan.steps if s.name in ("collect", f"train:{v}", f"export:{v}", f"eval:{v}")]
+                for v in plan.variants}
+    written = write_outputs(plan.out, results, plan.settings, commands, times)
+    print(format_ablation_table(results))
+    for path in written.values():
+        print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m vitac.train.ablation``."""
+    parser = argparse.ArgumentParser(prog="python -m vitac.train.ablation", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except VitacError as exc:
+        print(f"ablation: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
