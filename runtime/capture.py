@@ -128,10 +128,15 @@ class ReplayCamera(Camera):
         name: stream name.
         fps: frame rate used when ``timestamps`` is None [Hz].
         loop: start over after the last frame instead of raising.
+        realtime: behave like a live camera: deliver at ``fps`` (``read`` blocks until the
+            next frame is due) and stamp frames with ``clock()`` instead of the recording's
+            times (dry runs of the controller on recorded images).
+        clock: the live clock [s] for ``realtime``.
     """
 
     def __init__(self, frames: np.ndarray, timestamps: np.ndarray | None = None, name: str = "camera",
-                 fps: float = 30.0, loop: bool = False):
+                 fps: float = 30.0, loop: bool = False, realtime: bool = False,
+                 clock: Callable[[], float] = time.monotonic):
         frames = np.asarray(frames)
         if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or len(frames) == 0:
             raise InputError("frames", "RGB uint8 (T>0, H, W, 3)", describe_array(frames))
@@ -141,7 +146,10 @@ class ReplayCamera(Camera):
         if timestamps.shape != (len(frames),):
             raise InputError("timestamps", f"({len(frames)},)", describe_array(timestamps))
         self.frames, self.timestamps, self.name, self.loop = frames, timestamps, name, loop
+        self.fps, self.realtime, self.clock = float(fps), bool(realtime), clock
         self._next = 0
+        self._served = -1
+        self._due: float | None = None
 
     @classmethod
     def from_episode(cls, path: str | Path, camera: str, loop: bool = False) -> "ReplayCamera":
@@ -171,10 +179,17 @@ class ReplayCamera(Camera):
                 raise CaptureError(self.name, f"replay exhausted after {len(self.frames)} frames")
             i = 0
         self._next = i + 1
-        laps = 0 if not self.loop else (self._next - 1) // len(self.frames)
-        return Frame(self.frames[i], float(self.timestamps[i]), i + laps * len(self.frames))
+        self._served += 1  # the stream's frame counter keeps increasing across loops
+        if self.realtime:
+            now = self.clock()
+            self._due = now if self._due is None else self._due + 1.0 / self.fps
+            if self._due > now:
+                time.sleep(self._due - now)
+            return Frame(self.frames[i], self.clock(), self._served)
+        return Frame(self.frames[i], float(self.timestamps[i]), self._served)
 
     def seek(self, index: int) -> None:
+        """The next read returns recorded frame ``index``."""
         self._next = int(index)
 
 

@@ -8,18 +8,22 @@ per-sample weight of the local centre loss (eq. 5).
 
 :class:`ContactExtractor` implements that pipeline for GelSight-type images (an illuminated
 gel with colour gradients from the side LEDs, optional dark dot markers, and the object's
-imprint, brighter or darker than the gel):
+imprint, brighter or darker than the gel, or colour-shaded on its slopes):
 
-1. grayscale (ITU-R BT.601 weights, ``cv2.COLOR_RGB2GRAY``);
+1. grayscale (ITU-R BT.601 weights, ``cv2.COLOR_RGB2GRAY``) — or, with an RGB reference
+   frame and ``colour=True``, the three colours kept (see 3);
 2. exact 2x box downscaling (``cv2.INTER_AREA``) until the image is about
    ``working_size_px`` wide — 480 px frames are processed at 120 px, which is what makes
    the 0.5 ms budget; coordinates map back exactly (``u = f * u_w + (f - 1) / 2``);
-3. the imprint signal: the difference to a reference frame of the untouched gel when one
-   is set (this cancels illumination gradients and markers, the way real sensors are used),
-   else to the gel estimated by a grey opening/closing much wider than an imprint
+3. the imprint signal: the change against a reference frame of the untouched gel when one
+   is set (this cancels illumination gradients and markers, the way real sensors are used;
+   the largest per-colour change, since a GelSight lights each colour from another side
+   and a smooth indentation's shading can cancel in grey), else the grey difference to the
+   gel estimated by a grey opening/closing much wider than an imprint
    (``background="tophat"``), the polarity decided per frame when set to ``"auto"``;
 4. threshold of that signal (``polarity``: brighter, darker, or either), Gaussian filter of
-   the mask (removes marker-sized specks and noise, closes small gaps), contours;
+   the mask (removes marker-sized specks and noise), a small closing (joins the shaded
+   flanks of an indentation whose flat middle barely changes), contours;
 5. the largest contour, if its area is at least ``min_area_fraction`` of the image, is
    fitted with an ellipse (``cv2.fitEllipse``, at least 5 points). A contour that touches
    the image border or for which the fit is degenerate is characterised by PCA of its
@@ -48,7 +52,6 @@ from vitac.runtime.config import ConfigModel
 from vitac.runtime.errors import InputError, describe_array
 
 __all__ = ["ContactConfig", "Contact", "ContactExtractor", "centre_weight", "draw_contact"]
-
 
 
 class ContactConfig(ConfigModel):
@@ -147,6 +150,9 @@ def _check_image(name: str, image: object) -> np.ndarray:
 class ContactExtractor:
     """Tactile image -> :class:`Contact` or ``None`` (paper section IV-C).
 
+    :meth:`extract` does not change the extractor, so one instance may serve several
+    threads; :meth:`set_reference` should not race with it.
+
     Args:
         config: pipeline settings (defaults suit GelSight-like images).
         reference: optional frame of the untouched gel, same shape as the images to come.
@@ -157,7 +163,6 @@ class ContactExtractor:
         self._reference_shape: tuple[int, ...] | None = None
         self._reference_work: np.ndarray | None = None
         self._reference_colour: np.ndarray | None = None
-        self._basis: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         if reference is not None:
             self.set_reference(reference)
 
@@ -179,7 +184,7 @@ class ContactExtractor:
         self._reference_shape = image.shape
 
     def clear_reference(self) -> None:
-        """Go back to fitting the illumination in every frame."""
+        """Forget the reference frame: estimate the gel from every frame again."""
         self._reference_work, self._reference_colour, self._reference_shape = None, None, None
 
     # ---------------------------------------------------------------- pipeline
@@ -229,12 +234,9 @@ class ContactExtractor:
         coarse = cv2.resize(despeckled, (wc, hc), interpolation=cv2.INTER_AREA)
         k = max(3, int(round(cfg.background_size * min(hc, wc))) | 1)
         kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
-        # replicated borders (padded by hand: morphologyEx ignores borderType here); clipped
-        # windows would lift the closing where the gel darkens outwards, and vice versa
         pad = k // 2
-        padded = cv2.copyMakeBorder(coarse, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-        opened = cv2.morphologyEx(padded, cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
-        closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
+        opened = cv2.morphologyEx(_edge_padded(coarse, pad, cv2.MORPH_OPEN), cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
+        closed = cv2.morphologyEx(_edge_padded(coarse, pad, cv2.MORPH_CLOSE), cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
         lower = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
         upper = cv2.resize(closed, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
         if cfg.polarity != "auto":
@@ -367,6 +369,36 @@ class ContactExtractor:
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
         # a uniform ellipse with full axes (A, B) has variances A^2 / 16 and B^2 / 16
         return float(cu), float(cv_), angle, 4 * math.sqrt(l1) + 1.0, 4 * math.sqrt(l2) + 1.0, "pca"
+
+
+def _edge_padded(image: np.ndarray, pad: int, op: int) -> np.ndarray:
+    """``image`` padded by ``pad`` px replicating its edges after a 1-D ``op`` (open/close) of
+    length ``2 * pad + 1`` along each edge.
+
+    Replication keeps illumination gradients flat across the border (with clipped windows,
+    an opening sinks where the gel brightens outwards, a closing rises where it darkens);
+    the 1-D filter first removes imprints crossing the edge, which replication would
+    otherwise stretch into a blob wider than the 2-D window (a band near a corner).
+    """
+    h, w = image.shape
+    out = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    k = 2 * pad + 1
+    row_k = cv2.getStructuringElement(cv2.MORPH_RECT, (k, 1))
+    col_k = cv2.getStructuringElement(cv2.MORPH_RECT, (1, k))
+    top = cv2.morphologyEx(image[:1], op, row_k)
+    bottom = cv2.morphologyEx(image[-1:], op, row_k)
+    left = cv2.morphologyEx(image[:, :1], op, col_k)
+    right = cv2.morphologyEx(image[:, -1:], op, col_k)
+    out[:pad, pad:pad + w] = top
+    out[pad + h:, pad:pad + w] = bottom
+    out[pad:pad + h, :pad] = left
+    out[pad:pad + h, pad + w:] = right
+    pick = min if op == cv2.MORPH_OPEN else max
+    out[:pad, :pad] = pick(top[0, 0], left[0, 0])
+    out[:pad, pad + w:] = pick(top[0, -1], right[0, 0])
+    out[pad + h:, :pad] = pick(bottom[0, 0], left[-1, 0])
+    out[pad + h:, pad + w:] = pick(bottom[0, -1], right[-1, 0])
+    return out
 
 
 def _clip_line_to_box(u: float, v: float, angle: float, w: int, h: int

@@ -17,7 +17,15 @@ Execution providers come from :class:`OnnxPolicyConfig` in order of preference
 (TensorRT with fp16 and an engine cache -> CUDA -> CPU). The first one listed is the one
 asked for; the others are fallbacks, used only when ``allow_fallback`` is set. The provider
 that actually runs is checked after the session is built (onnxruntime silently drops a
-provider whose libraries fail to load) and logged.
+provider whose libraries fail to load) and logged. Whatever ``allow_fallback`` says, the
+listed providers that are available all go to the session, because onnxruntime assigns
+each *node* to the first provider that can run it (TensorRT leaves a few shape ops to
+CUDA/CPU); ``allow_fallback`` decides whether the *model* may run on another provider than
+the first. TensorRT gets a batch-1 optimisation profile (what the controller runs), so a
+dynamic-batch file builds one engine, cached in ``trt_engine_cache_dir`` across loads.
+
+``predict`` may be called from any one thread at a time per policy (the controller's
+inference thread); onnxruntime releases the GIL while it runs.
 """
 from __future__ import annotations
 

@@ -29,6 +29,11 @@ def config_from_args(args: argparse.Namespace) -> DaemonConfig:
     data = config.model_dump(mode="python")
     if args.sim:
         data["backend"] = "sim"
+        # A laptop or CI box is no real-time system: on the simulator, missed servo deadlines
+        # are counted and reported (status, events) but do not fault the run. A robot config
+        # keeps them as faults (ControllerConfig.deadline_fault defaults to true).
+        if not args.config:
+            data["controller"].setdefault("deadline_fault", False)
     for key, value in (("model", args.model), ("policy", args.policy), ("episodes_dir", args.episodes_dir)):
         if value is not None:
             data[key] = value

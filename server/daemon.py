@@ -50,6 +50,10 @@ class _Server(uvicorn.Server):
             self._app.state.shutting_down.set()
             threading.Thread(target=self._controller.stop, name="signal-stop", daemon=True).start()
         super().handle_exit(sig, frame)
+        # uvicorn re-raises captured signals after run() returns, which would kill the
+        # process before the controller is closed; we exit 0 ourselves after cleanup.
+        if hasattr(self, "_captured_signals"):
+            self._captured_signals.clear()
 
 
 def serve(config: DaemonConfig, controller: Any | None = None) -> int:

@@ -55,3 +55,21 @@ class EpisodeSummary(BaseModel):
     outcome: dict[str, Any] | None = None
     label: dict[str, Any] | None = None
     error: str | None = None
+
+
+class ErrorBody(BaseModel):
+    """Every non-validation error: what went wrong, in words; never a traceback."""
+
+    detail: str
+    error: str | None = None
+    reason: str | None = None
+    state: str | None = None
+    field: str | None = None
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for the error codes a route can return."""
+    words = {400: "malformed request body", 401: "missing bearer token", 403: "invalid token",
+             404: "not found", 409: "conflicts with the controller's state (running, fault latched, "
+             "or start refused: the reason says why)", 503: "model unavailable"}
+    return {c: {"model": ErrorBody, "description": words[c]} for c in codes}

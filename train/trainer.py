@@ -210,6 +210,9 @@ class Trainer:
             for backbone in self.model.backbones.values():
                 load_pretrained(backbone, config.pretrained_backbone)
             self.backbone_init = f"imagenet:{config.pretrained_backbone}"
+        elif p.backbone_norm == "frozen" and cameras:
+            log.warning("backbones use FrozenBatchNorm (meant for ImageNet weights) but start from random init: "
+                        "pass --pretrained FILE, or --set policy.backbone_norm=batch to train the norms")
         self.epoch, self.step, self.best_val = 0, 0, math.inf
         self.history: list[EpochRecord] = []
         training_state = None

@@ -2,14 +2,19 @@
 
 Each bench is a module with ``run(options: BenchOptions) -> BenchReport`` (see
 :mod:`vitac.runtime.bench`). With ``--json`` exactly one JSON document goes to stdout
-(for ``all``: ``{"bench": "all", "reports": [...]}``); progress and logs go to stderr.
+(for ``all``: ``{"bench": "all", "reports": [...]}``, each report with its ``wall_s``, or
+``{"bench", "error"}`` for a bench that could not run: the others still run and the exit
+status is 1); progress and logs go to stderr. ``all`` runs each bench at the sizes in
+:data:`ALL_OPTIONS` unless the command line sets ``--quick``, ``--repeats`` or ``--config``.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import sys
+import time
 
 from vitac.runtime.bench import BenchOptions, BenchReport
 
@@ -22,6 +27,30 @@ BENCHES: dict[str, str] = {
     "control": "vitac.runtime.benches.control",
     "api": "vitac.server.bench",
 }
+
+
+#: Options each bench gets under ``vitac bench all`` when the command line sets none
+#: (no --quick, --repeats, --config): sizes chosen so the whole report finishes in about
+#: 15 minutes on a 2-core CPU (docs/benchmarks.md). The issues' baselines for inference and
+#: the control loop are paper-size; the paper-size training step (0.37 samples/s for
+#: LeRobot) alone would take that long, so ``all`` trains at 96 px: ``vitac bench train
+#: --config paper`` measures it.
+ALL_OPTIONS: dict[str, dict[str, object]] = {
+    "contact": {},
+    "ik": {},
+    "sim": {},
+    "train": {"config": "small"},
+    "inference": {"config": "paper"},
+    "control": {"config": "paper", "repeats": 20},
+    "api": {},
+}
+
+
+def options_for_all(name: str, options: BenchOptions) -> BenchOptions:
+    """The options bench ``name`` runs with under ``all``: the command line's, else :data:`ALL_OPTIONS`."""
+    if options.quick or options.repeats is not None or options.config is not None:
+        return options
+    return dataclasses.replace(options, **ALL_OPTIONS.get(name, {}))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,15 +70,33 @@ def run_one(name: str, options: BenchOptions) -> BenchReport:
 
 def run(args: argparse.Namespace) -> int:
     options = BenchOptions(config=args.config, quick=args.quick, repeats=args.repeats, model=args.model)
-    names = list(BENCHES) if args.name == "all" else [args.name]
-    reports = []
-    for name in names:
-        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
-        report = run_one(name, options)
-        reports.append(report)
+    if args.name != "all":
+        report = run_one(args.name, options)
+        print(json.dumps(report.to_dict(), indent=None) if args.json else report.to_table())
+        return 0
+    # all: every bench in turn; one that cannot run is reported and the others still run
+    reports: list[dict] = []
+    failed = []
+    for name in BENCHES:
+        opts = options_for_all(name, options)
+        print(f"[bench] {name} ({', '.join(f'{k}={v}' for k, v in dataclasses.asdict(opts).items() if v)}) ...",
+              file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            report = run_one(name, opts)
+        except Exception as exc:  # noqa: BLE001 - a missing extra or a broken bench must not lose the rest
+            failed.append(name)
+            print(f"[bench] {name} failed: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            reports.append({"bench": name, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        doc = report.to_dict()
+        doc["wall_s"] = round(time.perf_counter() - t0, 1)
+        reports.append(doc)
+        print(f"[bench] {name}: {doc['wall_s']} s", file=sys.stderr, flush=True)
         if not args.json:
             print(report.to_table())
     if args.json:
-        doc = reports[0].to_dict() if len(reports) == 1 else {"bench": "all", "reports": [r.to_dict() for r in reports]}
-        print(json.dumps(doc, indent=None))
-    return 0
+        print(json.dumps({"bench": "all", "reports": reports}, indent=None))
+    if failed:
+        print(f"[bench] failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0

@@ -22,8 +22,11 @@ __all__ = ["build_sim_controller", "build_controller_from_config", "build_expert
            "EXPERT_CONTROLLER_DEFAULTS"]
 
 #: Controller settings the scripted expert needs: it re-plans at every call (its chunk is an
-#: extrapolation), so one action per chunk and, in simulated time, no modelled latency.
-EXPERT_CONTROLLER_DEFAULTS = {"n_action_steps": 1, "sim_inference_latency_s": 0.0, "latency_margin_steps": 0}
+#: extrapolation), so one action per chunk and, in simulated time, no modelled latency; its
+#: completion is exactly 1.0 once it has decided to stop (below 0.99 before), so the
+#: threshold sits between the two.
+EXPERT_CONTROLLER_DEFAULTS = {"n_action_steps": 1, "sim_inference_latency_s": 0.0, "latency_margin_steps": 0,
+                              "completion_threshold": 0.995}
 
 
 def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
@@ -60,21 +63,27 @@ def _controller_config(config: ControllerConfig | dict | None, expert: bool) -> 
     return build_config(ControllerConfig, data)
 
 
-def _sim_config(image_size: int | None):
-    if image_size is None:
+#: Smallest tactile render the factory makes when only ``image_size`` is given [px].
+MIN_TACTILE_PX = 96
+
+
+def _sim_config(image_size: int | None, tactile_size: int | None = None):
+    if image_size is None and tactile_size is None:
         return None
     from vitac.runtime.sim.sim_config import SimConfig
     from vitac.runtime.tactile import TactilePad
 
-    return SimConfig(top_size_px=(image_size, image_size),
-                     pad=TactilePad(image_width_px=image_size, image_height_px=image_size))
+    top = image_size or SimConfig().top_size_px[0]
+    # contact extraction (and the expert) need >= 96 px of tactile image; smaller top images are fine
+    tac = tactile_size or max(image_size or TactilePad().image_width_px, MIN_TACTILE_PX)
+    return SimConfig(top_size_px=(top, top), pad=TactilePad(image_width_px=tac, image_height_px=tac))
 
 
 def build_sim_controller(object: str = "cable", model: str | Path | Policy | None = None,
                          episodes_dir: str | Path = "episodes", seed: int = 0, realtime: bool = True,
                          config: ControllerConfig | dict | None = None, policy: str = "onnx",
                          image_size: int | None = None, sim_config: Any = None,
-                         onnx_config: dict | None = None) -> TracingController:
+                         onnx_config: dict | None = None, tactile_size: int | None = None) -> TracingController:
     """A controller on the embedded simulator.
 
     Args:
@@ -87,6 +96,8 @@ def build_sim_controller(object: str = "cable", model: str | Path | Policy | Non
         config: controller settings (a :class:`ControllerConfig` or a dict of overrides).
         policy: ``onnx`` (use ``model``) or ``expert`` (the scripted expert; ``model`` ignored).
         image_size: render size of both cameras [px] (None = the simulator's default, 480).
+        tactile_size: tactile render size [px]; None = ``max(image_size, 96)`` (contact extraction
+            wants >= 96 px).
         sim_config: a full SimConfig (overrides ``image_size``).
         onnx_config: :class:`~vitac.runtime.policy.OnnxPolicyConfig` fields (providers, threads).
 
@@ -98,7 +109,7 @@ def build_sim_controller(object: str = "cable", model: str | Path | Policy | Non
     if policy not in ("onnx", "expert"):
         raise ConfigError("policy", policy, "expected 'onnx' or 'expert'")
     kin = YumiKinematics()
-    plant = SimPlant(object, seed=seed, sim_config=sim_config if sim_config is not None else _sim_config(image_size),
+    plant = SimPlant(object, seed=seed, sim_config=sim_config if sim_config is not None else _sim_config(image_size, tactile_size),
                      kinematics=kin)
     if policy == "expert":
         pol: Policy | None = build_expert_policy(plant)

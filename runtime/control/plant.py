@@ -143,18 +143,21 @@ class HardwarePlant(Plant):
         cameras: ``{"top": Camera, "tactile": Camera}``.
         object_name: default label of what is traced.
         object_kind: ``1d`` or ``2d``.
+        first_frame_timeout_s: how long to wait for each camera's first frame [s].
     """
 
     sim = False
 
     def __init__(self, robot: Robot, cameras: dict[str, Camera], object_name: str = "unknown",
-                 object_kind: str = "1d"):
+                 object_kind: str = "1d", first_frame_timeout_s: float = 2.0):
         super().__init__()
         self.robot, self.object_name, self.object_kind = robot, object_name, object_kind
         self.captures = {name: LatestFrameCapture(cam) for name, cam in cameras.items()}
         self.robot.connect()
         for cap in self.captures.values():
             cap.start()
+        for cap in self.captures.values():  # the first frames, so a start right away can check contact
+            cap.wait_for_frame(timeout=first_frame_timeout_s)
 
     def now(self) -> float:
         return time.monotonic()

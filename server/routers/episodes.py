@@ -6,7 +6,6 @@ without the extension. Labelling writes the person's verdict into the file atomi
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path as PathParam
 
 from vitac.runtime.errors import EpisodeError
 from vitac.server.deps import get_controller, require_token
-from vitac.server.schemas import EpisodeSummary, OutcomeRequest
+from vitac.server.schemas import EpisodeSummary, OutcomeRequest, error_responses
 
 router = APIRouter(tags=["episodes"])
 ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$"
@@ -23,8 +22,6 @@ ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$"
 def _path_of(controller: Any, episode_id: str) -> Path:
     from vitac.runtime.episode import list_episodes
 
-    if not re.match(ID_PATTERN, episode_id):
-        raise HTTPException(422, f"invalid episode id {episode_id!r}")
     for path in list_episodes(controller.episodes_dir):
         if path.stem == episode_id:
             return path
@@ -53,14 +50,14 @@ def list_all(controller=Depends(get_controller)) -> list[EpisodeSummary]:
     return [summarise(p) for p in list_episodes(controller.episodes_dir)]
 
 
-@router.get("/episodes/{episode_id}", response_model=EpisodeSummary)
-def get_one(episode_id: str = PathParam(..., max_length=128), controller=Depends(get_controller)) -> EpisodeSummary:
+@router.get("/episodes/{episode_id}", response_model=EpisodeSummary, responses=error_responses(404))
+def get_one(episode_id: str = PathParam(..., pattern=ID_PATTERN), controller=Depends(get_controller)) -> EpisodeSummary:
     return summarise(_path_of(controller, episode_id))
 
 
 @router.put("/episodes/{episode_id}/outcome", response_model=EpisodeSummary,
-            dependencies=[Depends(require_token)])
-def label_outcome(body: OutcomeRequest, episode_id: str = PathParam(..., max_length=128),
+            dependencies=[Depends(require_token)], responses=error_responses(400, 401, 403, 404))
+def label_outcome(body: OutcomeRequest, episode_id: str = PathParam(..., pattern=ID_PATTERN),
                   controller=Depends(get_controller)) -> EpisodeSummary:
     """Record a person's outcome label for a trial (the paper's classes)."""
     from vitac.runtime.episode_label import write_outcome_label

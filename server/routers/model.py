@@ -6,11 +6,12 @@ from typing import Any
 from fastapi import APIRouter, Depends, HTTPException
 
 from vitac.server.deps import get_controller
+from vitac.server.schemas import error_responses
 
 router = APIRouter(tags=["model"])
 
 
-@router.get("/model", responses={404: {"description": "no model loaded"}})
+@router.get("/model", responses=error_responses(404))
 def model(controller=Depends(get_controller)) -> dict[str, Any]:
     meta = controller.model_metadata()
     if meta is None:

@@ -14,8 +14,9 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import StreamingResponse
 
 from vitac.server.deps import get_controller, require_token
+from vitac.server.schemas import error_responses
 
-router = APIRouter(tags=["streams"], dependencies=[Depends(require_token)])
+router = APIRouter(tags=["streams"], dependencies=[Depends(require_token)], responses=error_responses(401, 403, 404))
 BOUNDARY = "vitacframe"
 
 

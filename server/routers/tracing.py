@@ -6,15 +6,15 @@ import threading
 from fastapi import APIRouter, Depends, Request, status
 
 from vitac.server.deps import get_controller, require_token
-from vitac.server.schemas import StartRequest, StartResponse, StateResponse
+from vitac.server.schemas import StartRequest, StartResponse, StateResponse, error_responses
 
-router = APIRouter(tags=["tracing"], dependencies=[Depends(require_token)])
+router = APIRouter(tags=["tracing"], dependencies=[Depends(require_token)], responses=error_responses(401, 403))
 
 _start_lock = threading.Lock()  # the controller refuses a second start; this keeps the reply ordered
 
 
 @router.post("/tracing/start", response_model=StartResponse, status_code=status.HTTP_202_ACCEPTED,
-             responses={409: {"description": "already running, fault latched, or start refused"}})
+             responses=error_responses(400, 409))
 def start(body: StartRequest, request: Request, controller=Depends(get_controller)) -> StartResponse:
     """Start a trace. 409 with the current state when running, when a fault is latched, or
     when the controller refuses (no tactile contact, no model)."""
@@ -27,14 +27,14 @@ def start(body: StartRequest, request: Request, controller=Depends(get_controlle
     return StartResponse(episode_id=episode_id, state=controller.status().state.value)
 
 
-@router.post("/tracing/stop", response_model=StateResponse)
+@router.post("/tracing/stop", response_model=StateResponse, responses=error_responses(409))
 def stop(controller=Depends(get_controller)) -> StateResponse:
     """Controlled stop (decelerate to rest, hold the grasp). Idempotent."""
     controller.stop()
     return StateResponse(state=controller.status().state.value)
 
 
-@router.post("/faults/reset", response_model=StateResponse)
+@router.post("/faults/reset", response_model=StateResponse, responses=error_responses(409))
 def reset_fault(controller=Depends(get_controller)) -> StateResponse:
     """Clear a latched fault so a new trace may start."""
     controller.reset_fault()

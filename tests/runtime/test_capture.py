@@ -120,3 +120,15 @@ def test_monitor_reports_a_frozen_stream_of_identical_new_frames():
     verdicts = [mon.check(Frame(changed, 0.1 * i, i), now=0.1 * i) for i in range(4, 8)]
     assert verdicts[-1] is not None and verdicts[-1].kind == "frozen"
     assert verdicts[:2] == [None, None]
+
+
+def test_replay_camera_in_realtime_mode_paces_and_restamps_like_a_live_camera():
+    """realtime=True delivers at fps with fresh clock stamps and an ever-increasing index across loops."""
+    import time
+
+    cam = ReplayCamera(_frames(2), name="top", fps=100.0, loop=True, realtime=True)
+    t0 = time.monotonic()
+    got = [cam.read() for _ in range(5)]
+    assert [g.index for g in got] == [0, 1, 2, 3, 4]
+    assert all(b.timestamp > a.timestamp for a, b in zip(got, got[1:]))
+    assert got[0].timestamp >= t0 and np.array_equal(got[2].image, got[0].image)

@@ -111,6 +111,22 @@ def test_closing_joins_the_two_flanks_of_a_flat_bottomed_imprint():
     assert apart is not None and abs(apart.u - 272.0) < 2.0
 
 
+def test_imprint_running_off_one_edge_gives_its_visible_centroid():
+    """An imprint cut by one image side only (an object end entering the pad) gives the centroid of what is visible."""
+    scene = TactileScene(kind="blob", centre=(-30.0, 200.0), angle_rad=math.radians(15), length_px=260, width_px=90,
+                         markers=True, noise_sd=3.0, gel_seed=5, noise_seed=6)
+    img, _ = render_tactile(scene)
+    vv, uu = np.mgrid[:480, :480]
+    du, dv = uu - scene.centre[0], vv - scene.centre[1]
+    c, s = math.cos(scene.angle_rad), math.sin(scene.angle_rad)
+    inside = ((du * c + dv * s) / 130) ** 2 + ((-du * s + dv * c) / 45) ** 2 < 1
+    visible = np.array([uu[inside].mean(), vv[inside].mean()])
+    for ex in (ContactExtractor(), ContactExtractor(reference=render_reference(scene))):
+        found = ex.extract(img)
+        assert found is not None and found.method == "pca"
+        assert math.hypot(found.u - visible[0], found.v - visible[1]) <= POS_TOL_PX
+
+
 def test_no_contact_images_give_none():
     """Untouched gels (gradients, markers, noise; with and without a reference) give no contact."""
     rng = np.random.default_rng(15)

@@ -177,3 +177,15 @@ def test_onnx_policy_trials_are_reproducible_at_the_models_input_size(tiny_onnx)
     assert evaluation._image_size_for(evaluation._onnx_policy(tiny_onnx, 1), None) == IMAGE
     doc = a.to_dict()
     assert doc["model"]["path"] == str(tiny_onnx) and doc["model"]["chunk_size"] == 30
+
+
+def test_expert_evaluation_runs_without_torch(torch_free):
+    """`vitac eval --policy expert` runs in a process where torch and the other parts cannot import."""
+    proc = torch_free("""
+        import json
+        from vitac.cli import main
+        raise SystemExit(main(["eval", "--policy", "expert", "--objects", "cable", "--trials", "1",
+                               "--image-size", "64", "--json", "--no-progress"]))
+    """)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["overall"]["n"] == 1

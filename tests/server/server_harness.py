@@ -27,7 +27,9 @@ def free_port() -> int:
 def sim_config(episodes_dir: Path, **overrides) -> DaemonConfig:
     data = {"backend": "sim", "policy": "expert", "episodes_dir": str(episodes_dir),
             "sim": {"object": "cable", "seed": 0, "image_size": 64, "realtime": True},
-            "api": {"host": "127.0.0.1", "port": free_port(), "token": TOKEN}}
+            "api": {"host": "127.0.0.1", "port": free_port(), "token": TOKEN},
+            # API behaviour under test, not real-time performance of a shared CI box
+            "controller": {"deadline_fault": False}}
     for key, value in overrides.items():
         if isinstance(value, dict):
             data.setdefault(key, {}).update(value)

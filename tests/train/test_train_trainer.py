@@ -107,3 +107,15 @@ def test_learning_rate_schedule_warms_up_then_decays_to_the_floor():
     assert f(10) == pytest.approx(1.0) and f(60) == pytest.approx(0.55) and f(110) == pytest.approx(0.1)
     _, flat = build_optimizer(model, tiny_config(**{"optim.warmup_steps": 0, "optim.schedule": "constant"}), 100)
     assert flat.lr_lambdas[0](50) == 1.0
+
+
+def test_same_seed_same_run(synthetic_data, tmp_path):
+    """Two runs with one seed give identical loss histories; another seed differs."""
+    def losses(seed, name):
+        t = Trainer(tiny_config(epochs=2, seed=seed), synthetic_data, tmp_path / name, progress=False)
+        h = t.fit()
+        t.close()
+        return [r.train["total"] for r in h]
+
+    a, b, c = losses(0, "a"), losses(0, "b"), losses(1, "c")
+    assert a == b and a != c

@@ -11,6 +11,7 @@ from vitac.runtime.policy_base import Policy, PolicyOutput
 from vitac.runtime.robot import Robot, RobotState
 
 IMAGE = 64
+TACTILE = 96  # contact extraction wants >= 96 px
 
 
 class HoldPolicy(Policy):
@@ -43,10 +44,11 @@ class HoldPolicy(Policy):
 
 
 def sim_controller(tmp_path, policy=None, **kw):
-    """A simulated-clock controller with 64 px images."""
+    """A simulated-clock controller with 64 px top and 96 px tactile images."""
     cfg = kw.pop("config", {})
     return build_sim_controller(kw.pop("object", "cable"), model=policy, episodes_dir=tmp_path,
-                                realtime=kw.pop("realtime", False), config=cfg, image_size=IMAGE, **kw)
+                                realtime=kw.pop("realtime", False), config=cfg, image_size=IMAGE,
+                                tactile_size=TACTILE, **kw)
 
 
 class WrappedRobot(Robot):

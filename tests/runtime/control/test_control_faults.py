@@ -52,7 +52,8 @@ def test_policy_exception_faults(tmp_path):
 def test_unreachable_target_faults_with_ik_failure(tmp_path):
     """Walking the right TCP toward a point out of reach -> ik_failure with the residual in the message."""
     c = sim_controller(tmp_path, HoldPolicy(target_right=np.array([0.78, -0.45, 0.45])),
-                       config={"contact_lost_frames": 100000, "max_duration_s": 10.0})
+                       config={"contact_lost_frames": 100000, "max_duration_s": 10.0,
+                               "manipulability_floor_ratio": 0.0})  # the reach boundary is also near-singular
     s = _run_fault(c, FaultKind.IK_FAILURE)
     assert "residual" in s.fault.message
     _assert_controlled_stop(c)
@@ -69,9 +70,8 @@ def test_target_outside_the_workspace_faults(tmp_path):
 
 
 def test_lost_contact_faults_as_object_dropped(tmp_path):
-    """Moving the gripper across the object until it leaves the pad -> contact_lost after N frames."""
-    c = sim_controller(tmp_path, HoldPolicy(target_right=np.array([0.40, -0.15, -0.2])),
-                       config={"contact_lost_frames": 5})
+    """Lifting the gripper across the object until it leaves the pad -> contact_lost after N frames."""
+    c = sim_controller(tmp_path, HoldPolicy(drift=(0.0, 0.0, 0.1)), config={"contact_lost_frames": 5})
     s = _run_fault(c, FaultKind.CONTACT_LOST)
     assert s.fault.data["frames"] == 5
     c.close()

@@ -5,7 +5,7 @@ import threading
 
 import numpy as np
 import pytest
-from control_fixtures import IMAGE, HoldPolicy, sim_controller
+from control_fixtures import IMAGE, TACTILE, HoldPolicy, sim_controller
 
 from vitac.runtime.control import ControllerState, StartRefused, TraceParams, build_sim_controller
 from vitac.runtime.episode import Episode
@@ -15,7 +15,7 @@ from vitac.runtime.episode import Episode
 def test_scripted_expert_traces_the_cable_to_success_closed_loop(tmp_path, seed):
     """The scripted expert behind the Policy interface, closed loop in simulated time, ends in success."""
     c = build_sim_controller("cable", policy="expert", episodes_dir=tmp_path, seed=seed, realtime=False,
-                             image_size=IMAGE)
+                             image_size=IMAGE, tactile_size=TACTILE)
     s = c.run_episode(timeout=120)
     assert s.state == ControllerState.COMPLETED and s.stop_reason == "completion"
     assert s.outcome["outcome"] == "success", s.outcome
@@ -187,7 +187,7 @@ def test_realtime_mode_runs_a_short_trace_and_records_it(tmp_path):
     """Real-time threads (servo, steps, inference) run a 1 s trace to a controlled stop with an intact file."""
     # The machine running the tests may be loaded: deadline faults are off so the test does not depend on timing.
     c = build_sim_controller("cable", policy="expert", episodes_dir=tmp_path, realtime=True, image_size=IMAGE,
-                             config={"deadline_fault": False})
+                             tactile_size=TACTILE, config={"deadline_fault": False})
     s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=60)
     assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED)
     ep = Episode.open(s.path)

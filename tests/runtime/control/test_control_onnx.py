@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from control_fixtures import IMAGE
+from control_fixtures import IMAGE, TACTILE
 from small_model import export_small_model
 
 from vitac.runtime.control import ControllerState, TraceParams, build_sim_controller
@@ -17,7 +17,7 @@ def small_onnx(tmp_path_factory):
     """A small random-init model exported to ONNX, centred on the cable scene's start state."""
     root = tmp_path_factory.mktemp("onnx")
     probe = build_sim_controller("cable", policy="expert", episodes_dir=root / "probe", realtime=False,
-                                 image_size=IMAGE)
+                                 image_size=IMAGE, tactile_size=TACTILE)
     state = probe.plant.robot.read_state()
     start = np.concatenate([probe.kin.ee_pose(state.joint_positions), state.gripper])
     probe.close()
@@ -27,8 +27,8 @@ def small_onnx(tmp_path_factory):
 def test_exported_small_model_runs_stops_and_records(tmp_path, small_onnx):
     """OnnxPolicy in the loop: inference on preprocessed frames, a controlled stop, an episode with predictions."""
     c = build_sim_controller("cable", model=small_onnx, episodes_dir=tmp_path, realtime=False, image_size=IMAGE,
-                             config={"sim_inference_latency_s": 0.1}, onnx_config={"providers": ["cpu"],
-                                                                                    "warmup_runs": 1})
+                             tactile_size=TACTILE, config={"sim_inference_latency_s": 0.1},
+                             onnx_config={"providers": ["cpu"], "warmup_runs": 1})
     assert c.model_metadata()["chunk_size"] == c.policy.chunk_size
     s = c.run_episode(TraceParams(max_duration_s=2.0), timeout=120)
     # Random weights predict random wrist orientations (quaternions are not normalised by the
@@ -54,8 +54,8 @@ def test_replay_reproduces_the_runs_predictions_and_reports_errors(tmp_path, sma
     from vitac.cli import main
 
     c = build_sim_controller("cable", model=small_onnx, episodes_dir=tmp_path, realtime=False, image_size=IMAGE,
-                             config={"sim_inference_latency_s": 0.1}, onnx_config={"providers": ["cpu"],
-                                                                                    "warmup_runs": 1})
+                             tactile_size=TACTILE, config={"sim_inference_latency_s": 0.1},
+                             onnx_config={"providers": ["cpu"], "warmup_runs": 1})
     s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=120)
     c.close()
     code = main(["replay", str(s.path), "--model", str(small_onnx), "--every", "4", "--json"])

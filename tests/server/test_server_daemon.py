@@ -1,0 +1,76 @@
+"""`vitac serve` as a process: SIGTERM mid-trace stops cleanly; bad configs name their field."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import httpx
+
+from server_harness import TOKEN, auth, free_port, wait_state
+from vitac.runtime.episode import Episode, list_episodes
+
+
+def test_sigterm_mid_trace_is_a_controlled_stop_with_the_episode_intact(tmp_path):
+    """SIGTERM while tracing: exit 0, the run ends stopped (not faulted) and its file is complete."""
+    port = free_port()
+    episodes = tmp_path / "episodes"
+    env = dict(os.environ, VITAC_API_TOKEN=TOKEN)
+    proc = subprocess.Popen([sys.executable, "-m", "vitac", "serve", "--sim", "--policy", "expert", "--port", str(port),
+                             "--episodes-dir", str(episodes), "--json-logs"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
+            deadline = time.monotonic() + 90
+            while True:
+                try:
+                    if client.get("/v1/health").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                assert proc.poll() is None and time.monotonic() < deadline, "daemon did not start"
+                time.sleep(0.1)
+            assert client.post("/v1/tracing/start", json={"max_duration_s": 60}, headers=auth()).status_code == 202
+            doc = wait_state(client, {"running"})
+            while doc["step"] < 10:  # mid-trace: some policy steps have been taken
+                doc = client.get("/v1/status").json()
+                assert doc["state"] == "running", doc
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:]
+    files = list_episodes(episodes)
+    assert len(files) == 1
+    with Episode.open(files[0]) as ep:
+        assert len(ep) >= 10
+        kinds = [e.get("kind") for e in ep.events]
+        assert "fault" not in kinds, ep.events
+
+
+def test_check_config_names_the_field_and_file(tmp_path):
+    """`vitac serve --check-config` exits 1 naming the bad field and the file, 0 for a good one."""
+    bad = tmp_path / "robot.yaml"
+    bad.write_text("backend: sim\napi:\n  port: 99999\n")
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "api.port" in r.stderr and str(bad) in r.stderr
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("backend: sim\nmodle: x.onnx\n")
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(unknown)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "modle" in r.stderr
+    open_bind = tmp_path / "open.yaml"
+    open_bind.write_text("backend: sim\napi:\n  host: 0.0.0.0\n")
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(open_bind)],
+                       capture_output=True, text=True, timeout=60, env={k: v for k, v in os.environ.items()
+                                                                          if k != "VITAC_API_TOKEN"})
+    assert r.returncode == 1 and "api.host" in r.stderr
+    good = tmp_path / "good.yaml"
+    good.write_text("backend: sim\npolicy: expert\nsim:\n  object: towel\n")
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(good)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
