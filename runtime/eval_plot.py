@@ -98,9 +98,6 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     ax.set_ylim(0, 105)
     ax.set_ylabel("success rate [%] (Wilson 95 % CI)")
     ax.set_title("success rate")
-    for xi, r, n in zip(x, rate, names):
-        if r == r:
-            ax.text(xi, 2, f"n={groups[n]['n']}", ha="center", va="bottom", fontsize=7, color="white")
     ax = axes[1]
     ax.bar(x, cr, color=colours, yerr=cr_sd, capsize=4, ecolor="black")
     ax.set_ylim(0, 1.05)
@@ -110,9 +107,15 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     ax.bar(x, st, color=colours, yerr=st_sd, capsize=4, ecolor="black")
     ax.set_ylabel("success time [s] (mean ± sd)")
     ax.set_title("success time")
+    finite = [t + e for t, e in zip(st, st_sd) if t == t]
+    ax.set_ylim(0, 1.15 * max(finite) if finite else 1.0)
+    for xi, t in zip(x, st):
+        if t != t:  # no successful trial: say so instead of an empty slot
+            ax.text(xi, 0.02 * ax.get_ylim()[1], "no\nsuccess", ha="center", va="bottom", fontsize=7, color="grey")
+    ticks = [f"{n}\n(n={groups[n]['n']})" for n in names]
     for ax in axes:
         ax.set_xticks(x)
-        ax.set_xticklabels(names, rotation=30, ha="right")
+        ax.set_xticklabels(ticks, rotation=30, ha="right", fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     if title:
         fig.suptitle(title)

@@ -6,6 +6,7 @@ stop (decelerate to rest, grasp held), the episode file is closed, then the proc
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from typing import Any
 
@@ -17,6 +18,8 @@ from vitac.server.config import DaemonConfig, is_loopback
 from vitac.server.main import build_app
 
 log = logging.getLogger("vitac.server")
+#: GIL switch interval of the daemon process [s] (CPython default 0.005).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def check_bind(config: DaemonConfig, token: str | None) -> None:
@@ -64,6 +67,9 @@ def serve(config: DaemonConfig, controller: Any | None = None) -> int:
     app = build_app(controller, config, token)
     log.info("vitac daemon on http://%s:%d (auth: %s, backend: %s)", config.api.host, config.api.port,
              source if token else "off (loopback only)", config.backend)
+    # The servo thread shares the GIL with request handling: hand it over sooner than
+    # CPython's default 5 ms so a burst of requests cannot hold a 4 ms servo period.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     uv_config = uvicorn.Config(app, host=config.api.host, port=config.api.port, log_level="warning",
                                access_log=False, timeout_graceful_shutdown=5, lifespan="off")
     server = _Server(uv_config, app, controller)

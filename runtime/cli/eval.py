@@ -77,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--trials", ">= 1", str(args.trials))
     if args.workers < 1:
         raise InputError("--workers", ">= 1", str(args.workers))
+    if args.policy == "expert" and args.model is not None:
+        raise InputError("--model", "no model with --policy expert (the scripted expert needs none)", str(args.model))
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
         raise InputError("--plot", "a .png, .pdf, .svg or .jpg file", str(args.plot))
     latency = None if args.inference_latency_ms < 0 else args.inference_latency_ms / 1e3

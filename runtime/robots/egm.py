@@ -83,6 +83,9 @@ class EgmConfig(ConfigModel):
         limit_margin: commands are kept this far inside the joint limits [rad].
         max_step: largest joint change one command may make [rad] (per 4 ms: 0.02 rad =
             5 rad/s, above YuMi's joint speeds, so it only catches a runaway command).
+        gripper_assumed: openings (left, right) reported while there is no RWS gripper
+            feedback [m]; the policy's state needs a value (a pinching SmartGripper reads
+            about the object's thickness: set it to what the demonstrations recorded).
         rws_url: RWS base URL for the grippers (``http://192.168.125.1``); None = hold.
         rws_user: RWS user name.
         rws_password: RWS password.
@@ -95,6 +98,7 @@ class EgmConfig(ConfigModel):
     servo_period: float = Field(0.004, gt=0.0)
     limit_margin: float = Field(0.005, ge=0.0)
     max_step: float = Field(0.02, gt=0.0)
+    gripper_assumed: tuple[float, float] = (0.0, 0.0)
     rws_url: str | None = None
     rws_user: str = "Default User"
     rws_password: str = "robotics"
@@ -144,7 +148,7 @@ class EgmRobot(Robot):
         self._stamp_prev = {arm: -np.inf for arm in ARMS}
         self._ok = {arm: False for arm in ARMS}
         self._last_sent: np.ndarray | None = None
-        self._gripper = np.full(2, np.nan)
+        self._gripper = np.asarray(self.config.gripper_assumed, dtype=float).copy()
         self._rws = None
         self._lock = threading.Lock()
         self.sent_count = 0

@@ -123,7 +123,7 @@ def test_monitor_reports_a_frozen_stream_of_identical_new_frames():
 
 
 def test_replay_camera_in_realtime_mode_paces_and_restamps_like_a_live_camera():
-    """realtime=True delivers at fps with fresh clock stamps and an ever-increasing index across loops."""
+    """realtime=True restamps frames with the live clock and keeps the index increasing across loops."""
     import time
 
     cam = ReplayCamera(_frames(2), name="top", fps=100.0, loop=True, realtime=True)

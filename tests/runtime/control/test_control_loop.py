@@ -226,3 +226,17 @@ def test_speed_clamp_keeps_the_commanded_tcp_under_the_limit(tmp_path):
     assert steps.max() <= 0.4 + 1e-6 and steps.max() > 0.39
     assert _pred(s.path, "speed_clamped")[ok].max() == 1.0
     c.close()
+
+
+def test_a_whole_sim_trace_runs_where_torch_cannot_be_imported(torch_free, tmp_path):
+    """DESIGN.md's promise: controller + simulator + recording need no torch (nor train/export/server)."""
+    proc = torch_free(f"""
+        from vitac.runtime.control import build_sim_controller
+        c = build_sim_controller("cable", policy="expert", episodes_dir={str(tmp_path)!r}, realtime=False,
+                                 image_size=64, seed=1)
+        s = c.run_episode(timeout=120)
+        c.close()
+        print("OUTCOME", s.state.value, s.outcome["outcome"])
+    """)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "OUTCOME completed success" in proc.stdout
