@@ -48,6 +48,35 @@ def config_from_args(args: argparse.Namespace) -> DaemonConfig:
     return build_config(DaemonConfig, data, args.config)
 
 
+def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
+    """Validate what the daemon would only see at start-up: the controller and robot
+    sections against their own models, and that the model file exists.
+
+    Raises:
+        ConfigError: naming the field (``controller.max_tcp_speed``, ``robot.ports``, ``model``).
+    """
+    from vitac.runtime.control import ControllerConfig
+    from vitac.runtime.errors import ConfigError
+
+    def nested(section: str, model: type, data: dict) -> None:
+        try:
+            build_config(model, data, file)
+        except ConfigError as exc:
+            raise ConfigError(f"{section}.{exc.field}", exc.value, exc.reason, file) from None
+
+    nested("controller", ControllerConfig, dict(config.controller))
+    if config.backend == "egm":
+        from vitac.runtime.robots.egm import EgmConfig
+
+        robot = {k: v for k, v in config.robot.items() if k not in ("cameras", "object", "object_kind")}
+        nested("robot", EgmConfig, robot)
+        cams = config.robot.get("cameras") or {}
+        if set(cams) != {"top", "tactile"}:
+            raise ConfigError("robot.cameras", sorted(cams), "expected 'top' and 'tactile' entries", file)
+    if config.model is not None and not Path(config.model).is_file():
+        raise ConfigError("model", str(config.model), "model file does not exist", file)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.check_config is not None:
         config = load_config(DaemonConfig, args.check_config)
@@ -56,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
         token, _ = resolve_token(config.api)
         check_bind(config, token)
+        check_sections(config, args.check_config)
         print(f"{args.check_config}: ok (backend {config.backend}, api {config.api.host}:{config.api.port})")
         return 0
     config = config_from_args(args)

@@ -74,3 +74,28 @@ def test_check_config_names_the_field_and_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(good)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+def test_example_robot_config_is_valid_and_sections_are_checked(tmp_path):
+    """deploy/robot.example.yaml validates (with its files present); a bad controller key is named."""
+    import yaml
+
+    from conftest import REPO
+
+    doc = yaml.safe_load((REPO / "deploy" / "robot.example.yaml").read_text())
+    token = tmp_path / "token"
+    token.write_text(TOKEN)
+    model = tmp_path / "m.onnx"
+    model.write_bytes(b"x")
+    doc["api"]["token_file"], doc["model"] = str(token), str(model)
+    good = tmp_path / "robot.yaml"
+    good.write_text(yaml.safe_dump(doc))
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(good)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    doc["controller"]["max_tcp_speed"] = 5.0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "controller.max_tcp_speed" in r.stderr

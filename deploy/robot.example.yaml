@@ -1,0 +1,37 @@
+# vitac serve --config /etc/vitac/robot.yaml   (check it first: vitac serve --check-config FILE)
+# Every key is validated; an unknown or bad key is an error naming the field and this file.
+backend: egm                       # ABB YuMi over EGM (sim = the embedded simulator)
+policy: onnx
+model: /var/lib/vitac/models/vitac_policy.onnx
+episodes_dir: /var/lib/vitac/episodes
+
+api:
+  host: 0.0.0.0                    # non-loopback binds require a token
+  port: 8080
+  token_file: /etc/vitac/token     # chmod 600; or set VITAC_API_TOKEN
+  stream_fps: 10
+
+logging:
+  json_lines: true
+  level: INFO
+
+robot:                             # vitac.runtime.robots.egm.EgmConfig + cameras
+  bind_host: ""                    # the robot-side network interface
+  ports: {left: 6511, right: 6512} # one EGM channel per arm (UDP), 4 ms sample time
+  feedback_timeout_s: 0.05
+  rws_url: http://192.168.125.1    # grippers over RWS; omit to hold the grasp as it is
+  object: shoelace
+  object_kind: 1d
+  cameras:
+    top: {source: 0, width: 1280, height: 720, fps: 30}          # ZED 2 left image, or a GStreamer pipeline string
+    tactile: {source: /dev/video2, width: 640, height: 480, fps: 30}
+
+controller:                        # vitac.runtime.control.ControllerConfig
+  completion_threshold: 0.985
+  completion_steps: 3
+  max_duration_s: 60
+  max_tcp_speed: 0.4               # [m/s], paper V-A
+  hold_arm: left                   # the holding arm stays still
+  contact_lost_frames: 10
+  stale_timeout_s: 0.2
+  deadline_fault: true
