@@ -32,7 +32,7 @@ import onnx
 
 from vitac.export.fp16 import float32_nodes
 
-__all__ = ["QUANTIZED_OPS", "CALIBRATION_GROUP", "Int8Result", "quantize_int8"]
+__all__ = ["QUANTIZED_OPS", "CALIBRATION_GROUP", "Int8Result", "io_path_nodes", "quantize_int8"]
 
 QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
 CALIBRATION_GROUP = 4
@@ -66,6 +66,37 @@ class _Reader:
         self._i = 0
 
 
+def io_path_nodes(model: onnx.ModelProto) -> list[str]:
+    """Nodes on the state input path and the output heads, kept float in int8 (negligible FLOPs).
+
+    Forward from the ``state`` input up to the first ``Concat`` (the state token's
+    projection), and backward from the graph outputs up to the last ``LayerNormalization``
+    (the action and completion heads). The predicted actions are the current state plus a
+    small motion, so 8-bit steps on either path show up directly in the actions.
+    """
+    consumers: dict[str, list] = {}
+    producers: dict[str, onnx.NodeProto] = {}
+    for node in model.graph.node:
+        for i in node.input:
+            consumers.setdefault(i, []).append(node)
+        for o in node.output:
+            producers[o] = node
+    out: set[str] = set()
+    todo = ["state"]
+    while todo:
+        for node in consumers.get(todo.pop(), []):
+            if node.op_type != "Concat" and node.name not in out:
+                out.add(node.name)
+                todo.extend(node.output)
+    todo = [o.name for o in model.graph.output]
+    while todo:
+        node = producers.get(todo.pop())
+        if node is not None and node.op_type != "LayerNormalization" and node.name not in out:
+            out.add(node.name)
+            todo.extend(node.input)
+    return sorted(out)
+
+
 def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_range: bool = False) -> Int8Result:
     """Static QDQ quantization of ``model`` calibrated on ``calibration`` frames.
 
@@ -89,6 +120,7 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
     weights = {i.name for i in model.graph.initializer}
     keep["attention"] = [n.name for n in model.graph.node  # activation x activation (Q K^T, A V)
                          if n.op_type == "MatMul" and not any(i in weights for i in n.input)]
+    keep["io_path"] = io_path_nodes(model)
     exclude = sorted({n for names in keep.values() for n in names})
     n_quant = sum(1 for n in model.graph.node if n.op_type in QUANTIZED_OPS and n.name not in exclude)
     with tempfile.TemporaryDirectory(prefix="vitac-int8-") as tmp:

@@ -83,6 +83,9 @@ class ContactConfig(ConfigModel):
             than the grey change: a GelSight lights each colour from another side, so a smooth
             indentation shows as colour shading on its slopes, which can cancel in grey.
             Without a reference the grey image is used (the gel estimate is grey only).
+        drift_compensation: with a reference frame, remove the median change over the pad
+            first (the sensor's overall brightness drift since the reference was taken, which
+            would otherwise lift the whole pad over the threshold).
         close_size: side of the morphological closing applied to the filtered mask; joins the
             two shaded flanks of an indentation whose flat middle barely changes. 0 disables it.
         min_ellipse_points: fewest contour points for an ellipse fit (at least 5).
@@ -97,6 +100,7 @@ class ContactConfig(ConfigModel):
     background: Literal["tophat", "constant"] = "tophat"
     background_size: float = Field(0.42, gt=0, le=1)
     colour: bool = True
+    drift_compensation: bool = True
     close_size: float = Field(0.06, ge=0, le=0.5)
     min_ellipse_points: int = Field(5, ge=5)
 
@@ -163,6 +167,8 @@ class ContactExtractor:
         self._reference_shape: tuple[int, ...] | None = None
         self._reference_work: np.ndarray | None = None
         self._reference_colour: np.ndarray | None = None
+        self._reference_grey_coarse: np.ndarray | None = None
+        self._reference_colour_coarse: np.ndarray | None = None
         if reference is not None:
             self.set_reference(reference)
 
@@ -181,6 +187,8 @@ class ContactExtractor:
         work, _ = self._to_working(image)
         self._reference_work = work.astype(np.float32)
         self._reference_colour = self._halve_to_working(image)[0] if image.ndim == 3 else None
+        self._reference_grey_coarse = _coarse(work)
+        self._reference_colour_coarse = _coarse(self._reference_colour) if self._reference_colour is not None else None
         self._reference_shape = image.shape
 
     def clear_reference(self) -> None:
@@ -206,50 +214,45 @@ class ContactExtractor:
     def _uses_colour(self, image: np.ndarray) -> bool:
         return self.config.colour and image.ndim == 3 and self._reference_colour is not None
 
-    def _background(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
-        """Gel estimates (lower, upper), float32 (h, w), and the likelier polarity, without a reference.
+    def _background(self, grey: np.ndarray) -> tuple[np.ndarray, str]:
+        """Gel estimate float32 (h, w) under the imprint's polarity, and that polarity, without a reference.
 
-        ``"tophat"``: the grey opening (under bright imprints) and closing (over dark ones)
+        ``"tophat"``: the grey opening (under bright imprints) or closing (over dark ones)
         with a square of side ``background_size``, computed on a 2x coarser grid after a
         small closing that removes markers (dark dots), upsampled bilinearly: illumination
         gradients and vignetting pass, imprints narrower than the square are removed. An
         opening is only right under bright imprints (a dark one spreads in it, and vice
-        versa), so the polarity is decided first against a median of the same size, which is
-        unbiased for both: the side with the larger above-threshold signal mass.
-        ``"constant"``: the median grey level, for both.
+        versa), so with ``polarity="auto"`` the polarity is decided first against a median
+        of the same size, which is unbiased for both: the side with the larger
+        above-threshold signal mass. ``"constant"``: the median grey level.
         """
         cfg = self.config
         h, w = grey.shape
-        side = min(h, w)
         # markers are ~1 % of the pad across: a closing ~4 % wide removes them
-        m = max(3, int(round(0.04 * side)) | 1)
+        m = max(3, int(round(0.04 * min(h, w))) | 1)
         despeckled = cv2.morphologyEx(grey, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (m, m)))
         if cfg.background == "constant":
             level = float(np.median(despeckled))
-            flat = np.full(grey.shape, level, np.float32)
             r = despeckled.astype(np.float32) - level
-            bright, dark = float(r[r > cfg.threshold].sum()), float(-r[r < -cfg.threshold].sum())
-            return flat, flat, "bright" if bright >= dark else "dark"
+            polarity = cfg.polarity if cfg.polarity != "auto" else _vote(r, cfg.threshold)
+            return np.full(grey.shape, level, np.float32), polarity
         hc, wc = max(1, h // 2), max(1, w // 2)
         coarse = cv2.resize(despeckled, (wc, hc), interpolation=cv2.INTER_AREA)
+        polarity = cfg.polarity
+        if polarity == "auto":
+            # the vote on a grid 4x coarser again (a large median is costly)
+            hv, wv = max(1, hc // 4), max(1, wc // 4)
+            vote = cv2.resize(coarse, (wv, hv), interpolation=cv2.INTER_AREA)
+            kv = max(3, int(round(cfg.background_size * min(hv, wv))) | 1)
+            pv = kv // 2
+            median = cv2.medianBlur(cv2.copyMakeBorder(vote, pv, pv, pv, pv, cv2.BORDER_REPLICATE), kv)
+            polarity = _vote(vote.astype(np.float32) - median[pv:pv + hv, pv:pv + wv].astype(np.float32), cfg.threshold)
         k = max(3, int(round(cfg.background_size * min(hc, wc))) | 1)
-        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+        op = cv2.MORPH_OPEN if polarity == "bright" else cv2.MORPH_CLOSE
         pad = k // 2
-        opened = cv2.morphologyEx(_edge_padded(coarse, pad, cv2.MORPH_OPEN), cv2.MORPH_OPEN, kernel)[pad:pad + hc, pad:pad + wc]
-        closed = cv2.morphologyEx(_edge_padded(coarse, pad, cv2.MORPH_CLOSE), cv2.MORPH_CLOSE, kernel)[pad:pad + hc, pad:pad + wc]
-        lower = cv2.resize(opened, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-        upper = cv2.resize(closed, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-        if cfg.polarity != "auto":
-            return lower, upper, cfg.polarity
-        # the polarity vote on a grid 4x coarser again (a large median is costly)
-        hv, wv = max(1, hc // 4), max(1, wc // 4)
-        vote = cv2.resize(coarse, (wv, hv), interpolation=cv2.INTER_AREA)
-        kv = max(3, int(round(cfg.background_size * min(hv, wv))) | 1)
-        pv = kv // 2
-        median = cv2.medianBlur(cv2.copyMakeBorder(vote, pv, pv, pv, pv, cv2.BORDER_REPLICATE), kv)[pv:pv + hv, pv:pv + wv]
-        r = vote.astype(np.float32) - median.astype(np.float32)
-        bright, dark = float(r[r > cfg.threshold].sum()), float(-r[r < -cfg.threshold].sum())
-        return lower, upper, "bright" if bright >= dark else "dark"
+        gel = cv2.morphologyEx(_edge_padded(coarse, pad, op), op,
+                               cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)))[pad:pad + hc, pad:pad + wc]
+        return cv2.resize(gel, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32), polarity
 
     def contact_mask(self, tactile: np.ndarray) -> tuple[np.ndarray, int]:
         """The filtered contact mask (uint8 0/255, working resolution) and the downscale factor.
@@ -263,6 +266,10 @@ class ContactExtractor:
         if self._uses_colour(tactile):
             rgb, f = self._halve_to_working(tactile)
             ref = self._reference_colour
+            if cfg.drift_compensation:
+                offset = _median_change(rgb, self._reference_colour_coarse)
+                if np.abs(offset).max() >= 1.0:
+                    ref = cv2.add(ref, tuple(float(x) for x in offset) + (0.0,) * (4 - offset.size))
             if cfg.polarity == "bright":
                 change = cv2.subtract(rgb, ref)
             elif cfg.polarity == "dark":
@@ -274,14 +281,16 @@ class ContactExtractor:
         elif self._reference_work is not None:
             grey, f = self._to_working(tactile)
             diff = grey.astype(np.float32) - self._reference_work
+            if cfg.drift_compensation:
+                diff -= float(_median_change(grey, self._reference_grey_coarse)[0])
             signal = {"bright": diff, "dark": -diff}.get(cfg.polarity)
             if signal is None:
                 signal = np.abs(diff)
         else:
             grey, f = self._to_working(tactile)
             grey_f = grey.astype(np.float32)
-            lower, upper, polarity = self._background(grey)
-            signal = grey_f - lower if polarity == "bright" else upper - grey_f
+            gel, polarity = self._background(grey)
+            signal = grey_f - gel if polarity == "bright" else gel - grey_f
         thr = cfg.threshold
         if cfg.relative_threshold > 0:
             thr = max(thr, cfg.relative_threshold * float(signal.max()))
@@ -369,6 +378,33 @@ class ContactExtractor:
         l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 0.0)
         # a uniform ellipse with full axes (A, B) has variances A^2 / 16 and B^2 / 16
         return float(cu), float(cv_), angle, 4 * math.sqrt(l1) + 1.0, 4 * math.sqrt(l2) + 1.0, "pca"
+
+
+_DRIFT_GRID = 15  # cells per side of the grid the brightness drift is measured on (odd: exact median)
+
+
+def _coarse(image: np.ndarray) -> np.ndarray:
+    """``image`` box-averaged onto the drift grid, float32 ``(cells, C)``."""
+    small = cv2.resize(image, (_DRIFT_GRID, _DRIFT_GRID), interpolation=cv2.INTER_AREA).astype(np.float32)
+    return small.reshape(_DRIFT_GRID * _DRIFT_GRID, -1)
+
+
+def _median_change(image: np.ndarray, reference_coarse: np.ndarray) -> np.ndarray:
+    """Median per-channel change of ``image`` against the reference's :func:`_coarse` grid, ``(C,)``.
+
+    The sensor's overall brightness drift since the reference frame (LED temperature,
+    exposure); an imprint covering less than half the pad does not move it.
+    """
+    d = _coarse(image) - reference_coarse
+    mid = d.shape[0] // 2
+    return np.partition(d, mid, axis=0)[mid]
+
+
+def _vote(residual: np.ndarray, threshold: float) -> str:
+    """``"bright"`` or ``"dark"``: the sign with the larger above-threshold mass of ``residual``."""
+    bright = float(residual[residual > threshold].sum())
+    dark = float(-residual[residual < -threshold].sum())
+    return "bright" if bright >= dark else "dark"
 
 
 def _edge_padded(image: np.ndarray, pad: int, op: int) -> np.ndarray:

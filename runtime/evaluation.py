@@ -33,6 +33,7 @@ import logging
 import multiprocessing
 import os
 import sys
+import tempfile
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -273,7 +274,8 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
         policy, image_size = None, config.image_size
     # the controller names files by wall-clock time: record into a per-process directory and
     # move each file to a name fixed by the trial, so parallel workers never collide
-    episodes_dir = _scratch_dir(config.episodes_dir)
+    scratch = None if config.episodes_dir is not None else tempfile.TemporaryDirectory(prefix="vitac-eval-")
+    episodes_dir = Path(scratch.name) if scratch is not None else _scratch_dir(config.episodes_dir)
     controller = build_sim_controller(object_name, model=policy, episodes_dir=episodes_dir, seed=seed,
                                       realtime=False, config=overrides, policy=config.policy,
                                       image_size=image_size)
@@ -287,6 +289,8 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
             raise ControllerError(f"trial {index} of {object_name!r} (seed {seed}): {exc}") from None
     finally:
         controller.close()
+        if scratch is not None:
+            scratch.cleanup()
     out = summary.outcome or {}
     if out.get("outcome") is None:
         raise ControllerError(f"trial {index} of {object_name!r} (seed {seed}): the run produced no outcome "
@@ -305,15 +309,9 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
             "state": summary.state.value, "episode": str(episode) if episode is not None else None}
 
 
-def _scratch_dir(episodes_dir: Path | None) -> Path:
-    """A per-process directory for the controller's files: hidden under ``episodes_dir``, else temp.
-
-    Without recording nothing is written there.
-    """
-    import tempfile
-
-    base = Path(episodes_dir) if episodes_dir is not None else Path(tempfile.gettempdir())
-    path = base / f".vitac-eval-{os.getpid()}"
+def _scratch_dir(episodes_dir: Path) -> Path:
+    """A per-process hidden directory under ``episodes_dir`` where the controller writes its files."""
+    path = Path(episodes_dir) / f".vitac-eval-{os.getpid()}"
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -363,10 +361,15 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
         The :class:`EvalResult`, trials in (object, index) order whatever the worker count.
 
     Raises:
-        BundledModelMissing / ModelError: no usable model. ControllerError: a trial failed.
+        BundledModelMissing / ModelError: no usable model. ConfigError: a bad controller
+            override. ControllerError: a trial failed.
     """
     from tqdm import tqdm
 
+    from vitac.runtime.config import build_config
+    from vitac.runtime.control.config import ControllerConfig
+
+    build_config(ControllerConfig, dict(config.controller))  # a bad override fails here, not in a worker
     model = resolve_model(config.model, config.policy)
     cfg = config.model_copy(update={"model": model})
     plan = trial_seeds(cfg.seed, cfg.objects, cfg.trials)

@@ -221,6 +221,10 @@ def load_checkpoint(path: str | Path, expected: PolicyConfig | None = None, devi
 
 
 def load_training_state(path: str | Path) -> dict[str, Any] | None:
-    """The resume state of a checkpoint directory, or None if it has none."""
+    """The resume state of a checkpoint directory, or None if it has none.
+
+    Unpickled with ``weights_only=False`` (it holds Python and NumPy RNG states): only resume
+    from run directories you wrote. The weights themselves are safetensors, never pickled.
+    """
     f = Path(path) / TRAINING_STATE
     return torch.load(f, map_location="cpu", weights_only=False) if f.is_file() else None

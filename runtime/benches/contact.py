@@ -13,8 +13,15 @@ threshold, Gaussian filter, contours, largest contour, ``cv2.fitEllipse``) at fu
 resolution, single-threaded, on the same frames with the same reference-frame subtraction
 available to it; ``speedup_480`` is its median over ours (unit ``x``).
 
+``extract_480_cpu`` is the same call timed by the thread's CPU clock instead of the wall
+clock: on a shared, overloaded machine it leaves out the time the process was descheduled
+(cache interference remains), so it is closer to what a quiet core gives.
+
 Accuracy: contact error [px] against the generator's truth on fresh random frames, without
-and with a reference frame (median, p99, and the fraction within 2 px). Unless ``--quick``,
+and with a reference frame (median, p99, and the fraction within 2 px); unless ``--quick``
+also at a 240 px working size (2x instead of 4x downscaling) with its time, which is what
+the default 120 px working size gives up for its speed (measured: ~0.15 px of median
+error for 3x less time). Unless ``--quick``,
 the tactile rows of the codec study (:mod:`vitac.runtime.benches.codecs`, synthetic frames
 only here) follow: kB per frame and contact shift after lossy coding.
 """
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -53,6 +61,18 @@ def paper_pipeline_full_resolution(tactile: np.ndarray, reference: np.ndarray | 
     return u, v
 
 
+def _thread_time_calls(fn, repeats: int, warmup: int) -> list[float]:
+    """CPU time of this thread per call of ``fn`` in [ms] (excludes time descheduled by other load)."""
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.thread_time_ns()
+        fn()
+        out.append((time.thread_time_ns() - t0) * 1e-6)
+    return out
+
+
 def _frames(n: int, size: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
     rng = np.random.default_rng(seed)
     imgs, refs = [], []
@@ -78,13 +98,21 @@ def _cycled(fn, frames: list) -> callable:
     return call
 
 
-def _accuracy(n: int, seed: int) -> list[dict]:
+def _accuracy(n: int, seed: int, finer: bool) -> list[dict]:
     rng = np.random.default_rng(seed)
     errs: dict[str, list[float]] = {"no_reference": [], "reference": []}
+    fine = ContactConfig(working_size_px=240)
+    if finer:
+        errs.update({"no_reference_working240": [], "reference_working240": []})
     for _ in range(n):
         scene = random_scene(rng, 480)
         img, truth = render_tactile(scene)
-        for key, ex in (("no_reference", ContactExtractor()), ("reference", ContactExtractor(reference=render_reference(scene)))):
+        ref = render_reference(scene)
+        extractors = [("no_reference", ContactExtractor()), ("reference", ContactExtractor(reference=ref))]
+        if finer:
+            extractors += [("no_reference_working240", ContactExtractor(fine)),
+                           ("reference_working240", ContactExtractor(fine, reference=ref))]
+        for key, ex in extractors:
             c = ex.extract(img)
             errs[key].append(math.inf if c is None else math.hypot(c.u - truth.u, c.v - truth.v))
     out = []
@@ -118,6 +146,8 @@ def _run(options: BenchOptions) -> BenchReport:
     ex = ContactExtractor(cfg)
     report.results.append(summarise("extract_480", time_calls(_cycled(lambda k: ex.extract(imgs480[k]), imgs480), n, warmup),
                                     "ms", reference=False))
+    report.results.append(summarise("extract_480_cpu", _thread_time_calls(
+        _cycled(lambda k: ex.extract(imgs480[k]), imgs480), n, warmup), "ms", reference=False, clock="thread CPU time"))
     # with a reference frame: one extractor per frame (as a sensor with its own reference)
     exs = [ContactExtractor(cfg, reference=r) for r in refs480]
     report.results.append(summarise("extract_480_reference",
@@ -135,7 +165,11 @@ def _run(options: BenchOptions) -> BenchReport:
     report.results.append(figure("speedup_480", float(np.median(base)) / report.results[1]["median"], "x",
                                  note="baseline median / extract_480_reference median (both with a reference frame)"))
     print("[bench contact] accuracy ...", file=sys.stderr, flush=True)
-    report.results.extend(_accuracy(16 if options.quick else 200, seed=2))
+    report.results.extend(_accuracy(16 if options.quick else 200, seed=2, finer=not options.quick))
+    if not options.quick:  # what the 4x downscaling costs and buys: the same at 240 px working size
+        fine = ContactExtractor(ContactConfig(working_size_px=240), reference=refs480[0])
+        report.results.append(summarise("extract_480_reference_working240",
+                                        time_calls(lambda: fine.extract(imgs480[0]), max(100, n // 4), warmup), "ms"))
     if not options.quick:
         from vitac.runtime.benches.codecs import measure_codecs
         print("[bench contact] codecs ...", file=sys.stderr, flush=True)

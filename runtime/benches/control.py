@@ -140,6 +140,9 @@ def _mode(model_policy: Policy, mode: str, seconds: float, tmp: Path) -> dict:
 
     cfg = {"inference_mode": mode, "deadline_fault": False, "contact_lost_frames": 10 ** 6,
            "max_duration_s": seconds, "manipulability_floor_ratio": 0.0, "record": True}
+    cores = os.cpu_count() or 1
+    if cores >= 2:  # the loop on core 0, the model on the last core
+        cfg.update(servo_cpus=[0], inference_cpus=[cores - 1])
     c = build_sim_controller("cable", model=SwayPolicy(model_policy), episodes_dir=tmp / mode, realtime=True,
                              config=cfg)
     try:
@@ -168,7 +171,8 @@ def run(options: BenchOptions) -> BenchReport:
     report = BenchReport("control", config={
         "model": str(model), "model_config": config if not options.model else "given", "seconds_per_mode": seconds,
         "servo_rate_hz": 250.0, "policy_rate_hz": policy.fps, "chunk_size": policy.chunk_size,
-        "onnx_intra_op_threads": 1, "loadavg_start": [round(x, 2) for x in load0],
+        "onnx_intra_op_threads": 1, "pinning": "loop threads on CPU 0, inference on the last CPU (Linux)",
+        "loadavg_start": [round(x, 2) for x in load0],
         "actions": "scripted sway (timing bench: the model's outputs are computed and discarded)"})
     with tempfile.TemporaryDirectory(prefix="vitac-bench-control-") as tmp:
         results = {mode: _mode(policy, mode, seconds, Path(tmp)) for mode in ("async", "sync")}

@@ -3,7 +3,8 @@
 ::
 
     vitac eval [--model model.onnx | --policy expert] --objects shoelace,cable,towel,cloth \\
-               --trials 20 --seed 0 [--workers N] [--json] [--plot eval.png] [--out eval.json]
+               --trials 20 --seed 0 [--workers N] [--json] [--plot eval.png] [--out eval.json] \\
+               [--set completion_threshold=0.97] [--episodes-dir DIR]
 
 Runs ``--trials`` seeded trials per object through the tracing controller in simulated time
 (:mod:`vitac.runtime.evaluation`) and prints, per object and overall, the success rate with
@@ -51,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "negative = measure each call (not reproducible) (default 30)")
     parser.add_argument("--max-duration", type=float, default=None,
                         help="longest trial in simulated time [s] (default: the controller's, 60)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="controller_set",
+                        help="controller setting (ControllerConfig field, YAML value), e.g. completion_threshold=0.97")
     parser.add_argument("--episodes-dir", type=Path, default=None,
                         help="record every trial as an episode file in this directory")
     parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
@@ -81,11 +84,20 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--model", "no model with --policy expert (the scripted expert needs none)", str(args.model))
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
         raise InputError("--plot", "a .png, .pdf, .svg or .jpg file", str(args.plot))
+    controller: dict = {}
+    for item in args.controller_set:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError("--set", "KEY=VALUE", repr(item))
+        import yaml
+
+        controller[key.strip()] = yaml.safe_load(value)
     latency = None if args.inference_latency_ms < 0 else args.inference_latency_ms / 1e3
     cfg = build_config(EvalConfig, {
         "objects": parse_objects(args.objects), "trials": args.trials, "seed": args.seed, "policy": args.policy,
         "model": args.model, "image_size": args.image_size, "workers": args.workers, "threads": args.threads,
-        "inference_latency_s": latency, "max_duration_s": args.max_duration, "episodes_dir": args.episodes_dir})
+        "inference_latency_s": latency, "max_duration_s": args.max_duration, "episodes_dir": args.episodes_dir,
+        "controller": controller})
     if args.plot is not None:  # fail before the long run, not after it
         try:
             import matplotlib  # noqa: F401

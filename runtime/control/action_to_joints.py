@@ -220,9 +220,16 @@ class ActionToJoints:
         speed = max(float(np.linalg.norm(pose[7 * i:7 * i + 3] - prev_pose[7 * i:7 * i + 3])) / self.dt
                     for i in range(2))
         clamped = speed > self.config.max_tcp_speed
-        if clamped:  # joint steps are small: scaling the step scales the TCP displacement to first order
-            q_t = prev_q + (q_t - prev_q) * (self.config.max_tcp_speed / speed)
-            pose = self.kin.ee_pose(q_t)
+        if clamped:  # scale the joint step; the TCP displacement is near-linear in it, so iterate a few times
+            step, scale = q_t - prev_q, self.config.max_tcp_speed / speed
+            for _ in range(6):
+                q_t = prev_q + step * scale
+                pose = self.kin.ee_pose(q_t)
+                v = max(float(np.linalg.norm(pose[7 * i:7 * i + 3] - prev_pose[7 * i:7 * i + 3])) / self.dt
+                        for i in range(2))
+                if v <= self.config.max_tcp_speed * (1 + 1e-6):
+                    break
+                scale *= self.config.max_tcp_speed / v * 0.999
         self._check_workspace(pose)
         dq = np.zeros(14)
         if nxt is not None:

@@ -17,7 +17,11 @@ Defaults and how they were chosen:
   stops by imitating the demonstrations' hold and the maximum duration. Per-trace override:
   ``TraceParams.completion_threshold``. The simulator tests
   (tests/runtime/control/test_control_loop.py) exercise the rule end to end.
-- ``max_tcp_speed = 0.4`` m/s: the paper's follower limit (section V-A, "EE velocity
+- ``max_duration_s = 60``: the longest simulated object (0.44 m towel hem) takes 11 s at the
+  demonstrations' slowest mean speed (40 mm/s); 60 s leaves room for real objects several
+  times longer and for slow, hesitant policies, and still ends a policy that has stalled
+  without predicting completion. Per-trace override: ``TraceParams.max_duration_s``.
+- ``max_tcp_speed = 0.4`` m/s: the paper's follower limit (section IV-B, robot side: "EE velocity
   limited to 400 mm/s"). The rotation limit (1.5 rad/s) is ours: fast enough for every
   re-orientation the tactile servo needs, slow enough that a wild quaternion cannot whip
   the wrist.
@@ -64,7 +68,7 @@ class ControllerConfig(ConfigModel):
         completion_threshold: predicted completion ``Î`` that counts as done, in [0, 1].
         completion_steps: consecutive policy steps at or above the threshold to stop.
         max_duration_s: longest run before a controlled stop [s].
-        max_tcp_speed: TCP translation speed limit [m/s] (paper V-A: 0.4).
+        max_tcp_speed: TCP translation speed limit [m/s] (paper IV-B: 0.4).
         max_tcp_angular_speed: TCP rotation speed limit [rad/s].
         hold_arm: an arm kept still at its start posture whatever the policy says (the
             holding arm); None = execute both arms' poses as the paper does.
@@ -90,6 +94,9 @@ class ControllerConfig(ConfigModel):
         record: write every run as an episode file.
         sim_inference_latency_s: in simulated-clock mode, the modelled inference latency
             [s]; None = the measured wall time of each inference.
+        servo_cpus: real time, Linux: CPUs the servo and step threads are pinned to (None = any).
+        inference_cpus: real time, Linux: CPUs the inference thread is pinned to (None = any);
+            with onnxruntime's ``intra_op_threads = 1`` the model then runs on "the other core".
     """
 
     servo_rate_hz: float = Field(250.0, gt=0.0, le=2000.0)
@@ -126,6 +133,8 @@ class ControllerConfig(ConfigModel):
     manipulability_floor_ratio: float = Field(0.05, ge=0.0, lt=1.0)
     record: bool = True
     sim_inference_latency_s: float | None = Field(None, ge=0.0)
+    servo_cpus: list[int] | None = None
+    inference_cpus: list[int] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> "ControllerConfig":

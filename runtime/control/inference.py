@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -22,7 +23,7 @@ import numpy as np
 from vitac.runtime.policy_base import Policy, PolicyOutput
 
 __all__ = ["InferenceRequest", "InferenceResult", "InferenceExecutor", "ThreadedExecutor", "LockstepExecutor",
-           "run_policy"]
+           "run_policy", "pin_thread"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,17 @@ class InferenceResult:
     def latency_s(self) -> float:
         """Request to availability on the controller clock [s]."""
         return self.available_time - self.request.time
+
+
+def pin_thread(cpus: list[int] | None) -> bool:
+    """Pin the calling thread to ``cpus`` (Linux ``sched_setaffinity``); False where unsupported or refused."""
+    if not cpus or not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        os.sched_setaffinity(threading.get_native_id(), set(int(c) for c in cpus))
+        return True
+    except (OSError, ValueError):
+        return False
 
 
 def run_policy(policy: Policy, request: InferenceRequest) -> tuple[PolicyOutput | None, BaseException | None, float]:
@@ -144,11 +156,12 @@ class ThreadedExecutor(InferenceExecutor):
         clock: the controller clock (``time.monotonic`` in real time) [s].
         on_result: optional callback run on the worker thread with each result (to wake
             the control loop).
+        cpus: CPUs to pin the worker thread to (Linux; None = any).
     """
 
     def __init__(self, policy: Policy, clock: Callable[[], float] = time.monotonic,
-                 on_result: Callable[[InferenceResult], None] | None = None):
-        self.policy, self.clock, self.on_result = policy, clock, on_result
+                 on_result: Callable[[InferenceResult], None] | None = None, cpus: list[int] | None = None):
+        self.policy, self.clock, self.on_result, self.cpus = policy, clock, on_result, cpus
         self._cond = threading.Condition()
         self._request: InferenceRequest | None = None
         self._result: InferenceResult | None = None
@@ -185,6 +198,7 @@ class ThreadedExecutor(InferenceExecutor):
                 self._result is not None
 
     def _work(self) -> None:
+        pin_thread(self.cpus)
         while True:
             with self._cond:
                 self._cond.wait_for(lambda: self._request is not None or self._closed)

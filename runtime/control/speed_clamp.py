@@ -1,7 +1,7 @@
 """Cartesian step clamp: keep the TCP under its speed limits between two policy steps.
 
 The paper's follower runs with the end-effector velocity limited to 400 mm/s (section
-V-A). Per policy step of ``dt`` [s] the commanded pose may move at most
+IV-B, robot side). Per policy step of ``dt`` [s] the commanded pose may move at most
 ``max_speed * dt`` [m] and turn at most ``max_angular_speed * dt`` [rad] from the previous
 command; a larger step is shortened along the straight line / the slerp arc, keeping its
 direction. Quaternions are renormalised onto ``qw >= 0`` first (policies predict

@@ -38,7 +38,7 @@ import numpy as np
 
 from vitac.runtime.control.config import ControllerConfig, TraceParams
 from vitac.runtime.control.events import EventBus, EventSubscription
-from vitac.runtime.control.inference import LockstepExecutor, ThreadedExecutor
+from vitac.runtime.control.inference import LockstepExecutor, ThreadedExecutor, pin_thread
 from vitac.runtime.control.plant import Plant
 from vitac.runtime.control.states import ControllerState, ControllerStatus, Fault, FaultKind, StartRefused
 from vitac.runtime.control.tracing_run import RunSummary, TracingRun
@@ -123,7 +123,7 @@ class TracingController:
         if self._executor is None or getattr(self._executor, "policy", None) is not self.policy:
             if self._executor is not None:
                 self._executor.close()
-            self._executor = ThreadedExecutor(self.policy, clock=self.plant.now)
+            self._executor = ThreadedExecutor(self.policy, clock=self.plant.now, cpus=self.config.inference_cpus)
         return self._executor
 
     def _episode_id(self, label: str) -> str:
@@ -252,6 +252,10 @@ class TracingController:
             state, run, fault = self._state, self._run, self._fault
         if run is None:
             return ControllerStatus(state=state, fault=fault)
+        if state == ControllerState.RUNNING and run.phase in ("stopping", "done"):
+            state = ControllerState.STOPPING  # the loop began a stop (completion, fault, max duration)
+        if fault is None and run.fault is not None and state == ControllerState.STOPPING:
+            fault = run.fault
         tel = run.telemetry
         servo_hz = tel["servo_hz"]
         return ControllerStatus(
@@ -333,6 +337,8 @@ class TracingController:
 
     def _loop_single(self, run: TracingRun, paced: bool) -> None:
         """Lockstep (paced=False) or the synchronous real-time loop (paced=True)."""
+        if paced:
+            pin_thread(self.config.servo_cpus)
         try:
             if self._begin(run):
                 clock = time.perf_counter if paced else run.plant.now
@@ -357,6 +363,7 @@ class TracingController:
 
     def _loop_servo(self, run: TracingRun) -> None:
         """Real-time servo thread: Ruckig sample and command every period on perf_counter deadlines."""
+        pin_thread(self.config.servo_cpus)
         try:
             if not self._begin(run):
                 return
@@ -385,6 +392,7 @@ class TracingController:
 
     def _loop_steps(self, run: TracingRun) -> None:
         """Real-time step thread: a policy step whenever one is due on the plant clock."""
+        pin_thread(self.config.servo_cpus)
         run.servo_started.wait(30.0)
         try:
             while not run.done:

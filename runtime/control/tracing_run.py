@@ -162,6 +162,7 @@ class TracingRun:
         self._recorded_obs: tuple | None = None
         self._last_ts: float | None = None
         self.summary: RunSummary | None = None
+        self._end_time_s: float | None = None
         # telemetry (read by status())
         self.telemetry: dict[str, Any] = {"completion": None, "contact": {"present": False, "u": None, "v": None,
                                                                         "offset_px": None},
@@ -181,7 +182,9 @@ class TracingRun:
     # ------------------------------------------------------------------ helpers
     @property
     def time_s(self) -> float:
-        """Run time since the first action [s] (0 while priming)."""
+        """Run time since the first action [s] (0 while priming; frozen once the run has finished)."""
+        if self._end_time_s is not None:
+            return self._end_time_s
         return 0.0 if self.t0 is None else max(0.0, self.plant.now() - self.t0)
 
     @property
@@ -586,6 +589,7 @@ class TracingRun:
         """Close the episode with its outcome; returns the summary (idempotent)."""
         if self.summary is not None:
             return self.summary
+        self._end_time_s = self.time_s
         outcome = None
         try:
             outcome = self.outcome()

@@ -5,7 +5,7 @@
 demonstration (30 Hz, both state spaces, actions, labels and simulator ground truth), with a
 progress bar; deterministic for a seed.
 
-``vitac sim expert-eval --objects ... --episodes 100 --seed 0 [--json]`` runs the scripted
+``vitac sim expert-eval --objects ... --episodes 100 --seed 0 [--image-size 128] [--json]`` runs the scripted
 expert closed-loop (no files written), classifies each trial with
 :mod:`vitac.runtime.outcome` and prints the paper's outcome table with Wilson 95 % intervals
 (``--json``: one JSON document on stdout, ``{"table": ..., "trials": [...], "config": ...}``).
@@ -43,12 +43,13 @@ def parse_objects(text: str) -> list[str]:
     return names
 
 
-def _common(p: argparse.ArgumentParser, episodes: int) -> None:
+def _common(p: argparse.ArgumentParser, episodes: int, image_size: int) -> None:
     p.add_argument("--objects", default="shoelace,cable,towel,cloth",
                    help="comma-separated presets, or seen / unseen / all (default: the four seen objects)")
     p.add_argument("--episodes", type=int, default=episodes, help=f"episodes per object (default {episodes})")
     p.add_argument("--seed", type=int, default=0, help="base seed; per-episode seeds derive from it (default 0)")
-    p.add_argument("--image-size", type=int, default=480, help="top and tactile image side [px] (default 480)")
+    p.add_argument("--image-size", type=int, default=image_size,
+                   help=f"top and tactile image side [px] (default {image_size})")
     p.add_argument("--tactile-size", type=int, default=None,
                    help="tactile image side [px] if different from --image-size (>= 96 for contact extraction)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
@@ -60,14 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="sim_command", required=True, metavar="{collect,expert-eval}")
     c = sub.add_parser("collect", help="write labelled expert demonstrations as episode files")
     c.add_argument("--out", required=True, help="output directory (created)")
-    _common(c, 25)
+    _common(c, 25, 480)
     c.add_argument("--overwrite", action="store_true", help="replace existing episode files")
     c.add_argument("--no-labels", action="store_true", help="do not label the episodes after writing")
     c.add_argument("--tactile-codec", choices=["png", "jpeg"], default="png",
                    help="tactile image codec: png (lossless, default) or jpeg (~10x smaller frames at 480 px)")
     e = sub.add_parser("expert-eval", help="closed-loop outcome table of the scripted expert (no files)")
-    _common(e, 100)
-    e.set_defaults(image_size=128)
+    _common(e, 100, 128)
     e.add_argument("--json", action="store_true", help="print one JSON document on stdout")
 
 

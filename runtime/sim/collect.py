@@ -3,6 +3,10 @@
 One episode (:func:`run_expert_episode`): a :class:`~vitac.runtime.sim.env.SimEnvironment`
 at its servo rate (250 Hz), and every 1/30 s:
 
+0. the untouched gel's tactile frame is the contact extractor's reference (as a real
+   station captures it before grasping) and is stored in the file
+   (``/calibration/tactile_reference``), so labels use the same extraction as the expert
+   and the deployed controller;
 1. read both cameras (top, tactile) and the robot state; ``ee_pose`` by forward kinematics
    of the measured joints, ``qpos`` the cartesian state vector (paper section V-A);
 2. the :class:`~vitac.runtime.sim.expert.TactileServoExpert` decides the right TCP target
@@ -58,7 +62,7 @@ from vitac.runtime.spaces import cartesian_vector, joint_vector
 from vitac.runtime.tactile import TactilePad
 from vitac.runtime.transforms import matrix_to_pose
 
-__all__ = ["EpisodeRun", "episode_seed", "sim_config_for", "run_expert_episode", "collect_episode", "collect",
+__all__ = ["EpisodeRun", "episode_seed", "expert_seed", "expert_parameters", "sim_config_for", "run_expert_episode", "collect_episode", "collect",
            "evaluate_expert", "episode_filename"]
 
 log = logging.getLogger(__name__)
@@ -90,6 +94,19 @@ def episode_seed(seed: int, object_name: str, index: int) -> int:
         raise InputError("seed/index", "non-negative integers", f"seed={seed}, index={index}")
     oid = _OBJECT_ORDER.index(object_name) if object_name in _OBJECT_ORDER else 1000 + zlib.crc32(object_name.encode())
     return int(np.random.SeedSequence([int(seed), oid, int(index)]).generate_state(1)[0])
+
+
+def expert_seed(seed: int) -> int:
+    """The expert's seed for an episode seed (decorrelated from the simulator's own draws)."""
+    return int(np.random.SeedSequence([int(seed), 0xE]).generate_state(1)[0])
+
+
+def expert_parameters(seed: int, length_m: float, expert_config: ExpertConfig | None = None) -> dict:
+    """The expert's sampled imperfection for episode ``seed`` (what :func:`run_expert_episode` will draw)."""
+    expert = TactileServoExpert(TactilePad(), np.eye(4), expert_config, ContactExtractor())
+    eye = np.eye(4)
+    expert.reset(expert_seed(seed), {"left": eye, "right": eye}, np.zeros(2), np.zeros(3), length_m)
+    return expert.parameters()
 
 
 def episode_filename(object_name: str, index: int) -> str:
@@ -163,11 +180,13 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
     kin = kinematics if kinematics is not None else _kinematics()
     env = SimEnvironment(object_name, seed, config, kin)
     preset = env.preset
-    extractor = ContactExtractor()
+    reference = env.tactile_reference()           # the untouched gel, as a teleoperation station captures it
+    extractor = ContactExtractor(reference=reference)
     expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, expert_config, extractor)
-    expert_seed = int(np.random.SeedSequence([int(seed), 0xE]).generate_state(1)[0])
     gripper_cmd = np.zeros(2)
-    expert.reset(expert_seed, env.tcp_poses(), gripper_cmd, env.p0, preset.length_m)
+    expert.reset(expert_seed(seed), env.tcp_poses(), gripper_cmd, env.p0, preset.length_m)
+    if writer is not None:
+        writer.set_tactile_reference(reference)
     fps = expert_config.fps
     if max_duration_s is None:
         max_duration_s = (preset.length_m - config.start_arc_length_m) / expert_config.speed_mps[0] + _TIMEOUT_MARGIN_S
@@ -280,6 +299,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
         "transform_pad_to_tcp": matrix_to_pose(kin.transform_pad_to_tcp("right")).tolist(),
         "contact": ContactExtractor().config.model_dump(mode="json"),
         "preset": preset.model_dump(mode="json"),
+        "expert": expert_parameters(seed, preset.length_m, expert_config),
         "seed": int(seed), "base_seed": base_seed, "index": index,
         "sim_config": config.model_dump(mode="json"),
         "source": "vitac.runtime.sim.collect (scripted tactile-servo expert)",

@@ -127,6 +127,20 @@ def test_imprint_running_off_one_edge_gives_its_visible_centroid():
         assert math.hypot(found.u - visible[0], found.v - visible[1]) <= POS_TOL_PX
 
 
+@pytest.mark.parametrize("drift", [25, -25])
+def test_brightness_drift_since_the_reference_is_compensated(drift):
+    """A sensor 25 grey levels brighter or darker than its reference frame still gives the contact."""
+    scene = TactileScene(centre=(239.5, 200.0), angle_rad=math.radians(8), width_px=70, noise_sd=2.0)
+    img, truth = render_tactile(scene)
+    img = np.clip(img.astype(int) + drift, 0, 255).astype(np.uint8)
+    ref = render_reference(scene)
+    for colour in (True, False):
+        c = ContactExtractor(ContactConfig(colour=colour), reference=ref).extract(img)
+        assert c is not None and _errors(c, truth)[0] <= POS_TOL_PX
+        blind = ContactExtractor(ContactConfig(colour=colour, drift_compensation=False), reference=ref).extract(img)
+        assert blind is None or _errors(blind, truth)[0] > 10 * POS_TOL_PX   # the whole pad lit up
+
+
 def test_no_contact_images_give_none():
     """Untouched gels (gradients, markers, noise; with and without a reference) give no contact."""
     rng = np.random.default_rng(15)

@@ -189,3 +189,10 @@ def test_expert_evaluation_runs_without_torch(torch_free):
     """)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert json.loads(proc.stdout)["overall"]["n"] == 1
+
+
+def test_bad_controller_override_is_refused_before_any_trial(capsys):
+    """`vitac eval --set` with an unknown ControllerConfig field exits 1 naming the field."""
+    assert main(["eval", "--policy", "expert", "--objects", "cable", "--trials", "1", "--no-progress",
+                 "--set", "completion_thresh=0.9"]) == 1
+    assert "completion_thresh" in capsys.readouterr().err

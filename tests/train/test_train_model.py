@@ -201,3 +201,13 @@ def test_inference_graph_exports_to_onnx_opset17_and_matches(tmp_path):
         ref_a, ref_c = model(*x3)
     assert np.abs(actions - ref_a.numpy()).max() < 1e-4
     assert np.abs(completion - ref_c.numpy()).max() < 1e-5
+
+
+def test_small_preset_inference_graph_fits_20_mb():
+    """The small preset's inference weights (everything but the training-only CVAE encoder) are <= 20 MB fp32."""
+    from vitac.train.configuration import preset
+
+    model = ViTacACT(preset("small").policy)
+    inference = sum(p.numel() for n, p in model.named_parameters() if not n.startswith("vae_"))
+    buffers = sum(b.numel() for n, b in model.named_buffers() if not n.startswith("vae_"))
+    assert (inference + buffers) * 4 <= 20e6

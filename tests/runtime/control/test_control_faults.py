@@ -9,10 +9,14 @@ from vitac.runtime.control import ControllerState, FaultKind, StartRefused
 from vitac.runtime.episode import Episode
 
 
-def _run_fault(c, kind: FaultKind):
+def _run_fault(c, kind: FaultKind, at_rest: bool = True):
+    """Run to the fault; check it is latched, published, recorded, the file intact and (unless the
+    robot cannot be commanded any more) that the arm was brought to rest."""
     sub = c.subscribe()
     s = c.run_episode(timeout=60)
     assert s.state == ControllerState.FAULT, (s.stop_reason, s.fault)
+    if at_rest:
+        assert np.abs(c.plant.robot.read_state().joint_velocities).max() < 0.01
     assert s.fault.kind == kind, s.fault
     st = c.status()
     assert st.state == ControllerState.FAULT and st.fault.kind == kind
@@ -98,7 +102,7 @@ def test_robot_faults(tmp_path, mode, kind):
     env = c.plant.env
     wrapped = WrappedRobot(env.robot, 40, mode)
     c.plant.begin = lambda seed, label=None: (env.reset(seed), setattr(c.plant, "robot", wrapped))
-    s = _run_fault(c, kind)
+    s = _run_fault(c, kind, at_rest=mode != "command")  # a failing command link cannot decelerate the arm
     if mode == "limit":
         assert s.fault.data["joint"] == "yumi_joint_7_r"  # index 9: right arm, third physical joint
     c.close()

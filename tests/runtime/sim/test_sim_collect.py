@@ -62,6 +62,9 @@ def test_collect_writes_valid_labelled_episodes(collected):
             assert ep.outcome["outcome"] == trial.outcome.value == "success"
             assert ep.outcome["classifier"] == "vitac.runtime.outcome"
             assert any(e["kind"] == "expert_stop" for e in ep.events)
+            # the expert's sampled parameters are in the metadata, as it drew them
+            assert ep.meta.extra["expert"] == ep.outcome["expert"]
+            assert ep.tactile_reference is not None and ep.tactile_reference.shape == (96, 96, 3)
 
 
 def test_collect_is_deterministic_for_a_seed(collected):
