@@ -11,7 +11,9 @@ than fp32. Choices:
   normalisation and the action de-normalisation (raw units), ``LayerNormalization``,
   ``Softmax``, the attention products ``Q K^T`` and ``A V`` (activation x activation, a small
   share of the FLOPs and the largest int8 error source after the convolutions), the
-  positional additions, the residual ``Add``s and the completion ``Sigmoid``;
+  positional additions, the residual ``Add``s and the completion ``Sigmoid``; and the state
+  input path and the output heads (:func:`io_path_nodes`: a few kFLOP, but the actions are
+  the state plus a small motion, so 8-bit steps there land directly in the actions);
 - MinMax calibration over frames from episode files (preprocessed like the runtime does),
   computed in groups of :data:`CALIBRATION_GROUP` frames to bound memory (the augmented
   graph returns every activation; at 480x480 one frame's are ~1 GB).

@@ -37,6 +37,15 @@ imprint, brighter or darker than the gel, or colour-shaded on its slopes):
 
 "No contact" (nothing above threshold, or only specks smaller than the minimum area) is
 returned as ``None``, never as a guessed point.
+
+Measured (``vitac bench contact``; synthetic 480 px frames with truth, 200 random bands and
+blobs of both polarities with markers, texture and noise): median error 0.29 px with a
+reference frame (p99 0.9 px, all within 2 px), 0.34 px without (p99 1.6 px, 99.5 % within
+2 px); colour-shaded (photometric) imprints need the reference frame. On the simulator's
+renders the sim tests require >= 99 % within 3 px either way. Time per 480 px frame on one
+core of the shared 2-core development machine under heavy load (load average ~9): 0.35-0.6
+ms median without a reference, 0.2-0.5 ms with one; a 240 px working size halves the
+median error for ~3x the time.
 """
 from __future__ import annotations
 
@@ -163,7 +172,7 @@ class ContactExtractor:
     """
 
     def __init__(self, config: ContactConfig | None = None, reference: np.ndarray | None = None):
-        self.config = config if config is not None else ContactConfig()
+        self._config = (config if config is not None else ContactConfig()).model_copy()
         self._reference_shape: tuple[int, ...] | None = None
         self._reference_work: np.ndarray | None = None
         self._reference_colour: np.ndarray | None = None
@@ -171,6 +180,11 @@ class ContactExtractor:
         self._reference_colour_coarse: np.ndarray | None = None
         if reference is not None:
             self.set_reference(reference)
+
+    @property
+    def config(self) -> ContactConfig:
+        """A copy of the settings in use (fixed at construction: cached reference data depends on them)."""
+        return self._config.model_copy()
 
     # ---------------------------------------------------------------- reference frame
     @property
@@ -181,8 +195,17 @@ class ContactExtractor:
     def set_reference(self, image: np.ndarray) -> None:
         """Use ``image`` (the untouched gel, RGB uint8 (H, W, 3)) as the background.
 
-        Later frames must have the same shape. Raises InputError on a bad image.
+        A stack of such frames ``(N, H, W, 3)`` is averaged first (a reference with less
+        noise than one frame; ~10 frames are typical). Later frames must have the same
+        ``(H, W, 3)`` shape.
+
+        Raises:
+            InputError: not uint8, not (H, W, 3) / (H, W) / (N, H, W, 3), or an empty stack.
         """
+        if isinstance(image, np.ndarray) and image.ndim == 4:
+            if image.dtype != np.uint8 or image.shape[0] == 0 or image.shape[3] != 3:
+                raise InputError("reference", "uint8 (H, W, 3) or a non-empty stack (N, H, W, 3)", describe_array(image))
+            image = np.rint(image.mean(axis=0, dtype=np.float32)).astype(np.uint8)
         image = _check_image("reference", image)
         work, _ = self._to_working(image)
         self._reference_work = work.astype(np.float32)
@@ -199,7 +222,7 @@ class ContactExtractor:
     def _halve_to_working(self, image: np.ndarray) -> tuple[np.ndarray, int]:
         """``image`` (grey or RGB) halved with an exact 2x box filter while both sides stay >= working size."""
         f = 1
-        n = self.config.working_size_px
+        n = self._config.working_size_px
         while image.shape[0] // 2 >= n and image.shape[1] // 2 >= n:
             h, w = image.shape[0] // 2 * 2, image.shape[1] // 2 * 2
             image = cv2.resize(image[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
@@ -212,7 +235,7 @@ class ContactExtractor:
         return self._halve_to_working(grey)
 
     def _uses_colour(self, image: np.ndarray) -> bool:
-        return self.config.colour and image.ndim == 3 and self._reference_colour is not None
+        return self._config.colour and image.ndim == 3 and self._reference_colour is not None
 
     def _background(self, grey: np.ndarray) -> tuple[np.ndarray, str]:
         """Gel estimate float32 (h, w) under the imprint's polarity, and that polarity, without a reference.
@@ -226,7 +249,7 @@ class ContactExtractor:
         of the same size, which is unbiased for both: the side with the larger
         above-threshold signal mass. ``"constant"``: the median grey level.
         """
-        cfg = self.config
+        cfg = self._config
         h, w = grey.shape
         # markers are ~1 % of the pad across: a closing ~4 % wide removes them
         m = max(3, int(round(0.04 * min(h, w))) | 1)
@@ -260,7 +283,7 @@ class ContactExtractor:
         Exposed for inspection and visualisation; :meth:`extract` is the API.
         """
         tactile = _check_image("tactile", tactile)
-        cfg = self.config
+        cfg = self._config
         if self._reference_shape is not None and tactile.shape != self._reference_shape:
             raise InputError("tactile", f"the reference frame's shape {self._reference_shape}", describe_array(tactile))
         if self._uses_colour(tactile):
@@ -319,7 +342,7 @@ class ContactExtractor:
         best = int(np.argmax(areas))
         area_w = areas[best]
         h_img, w_img = tactile.shape[:2]
-        if area_w * f * f < self.config.min_area_fraction * h_img * w_img:
+        if area_w * f * f < self._config.min_area_fraction * h_img * w_img:
             return None
         contour = contours[best]
         fit = self._fit(contour, mask.shape)
@@ -334,7 +357,7 @@ class ContactExtractor:
         pts = contour.reshape(-1, 2)
         clipped = bool((pts[:, 0] <= 0).any() or (pts[:, 1] <= 0).any()
                        or (pts[:, 0] >= w - 1).any() or (pts[:, 1] >= h - 1).any())
-        if not clipped and len(pts) >= self.config.min_ellipse_points:
+        if not clipped and len(pts) >= self._config.min_ellipse_points:
             (cu, cv_), (d1, d2), deg = cv2.fitEllipse(contour)
             x0, y0 = pts.min(axis=0)
             x1, y1 = pts.max(axis=0)
@@ -346,7 +369,8 @@ class ContactExtractor:
                 # the contour runs through boundary-pixel centres: the region edge is 0.5 px further out
                 return cu, cv_, angle, max(d1, d2) + 1.0, min(d1, d2) + 1.0, "ellipse"
         cu, cv_, angle, major, minor, method = self._pca(contour, pts)
-        spans = ((pts[:, 0] <= 0).any() and (pts[:, 0] >= w - 1).any()) or ((pts[:, 1] <= 0).any() and (pts[:, 1] >= h - 1).any())
+        spans = (((pts[:, 0] <= 0).any() and (pts[:, 0] >= w - 1).any())
+                 or ((pts[:, 1] <= 0).any() and (pts[:, 1] >= h - 1).any()))
         if spans:
             # a band across the pad: its centre line is the principal axis through the centroid;
             # the contact is that line's midpoint inside the image. This takes the position along

@@ -252,8 +252,9 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
         index: the trial's index within its object (recorded only).
 
     Returns:
-        ``TrialResult.to_dict()`` plus ``index``, ``steps``, ``stop_reason``, ``state`` and
-        ``episode`` (the file, when recording).
+        ``TrialResult.to_dict()`` plus ``index``, ``steps``, ``stop_reason``, ``state``,
+        ``sim_event`` (the simulator's last event: a collision, a drop...) and ``episode``
+        (the file, when recording).
 
     Raises:
         ModelError: the model cannot be loaded. ControllerError: the controller refused to
@@ -302,11 +303,15 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
     reason = summary.stop_reason
     if summary.fault is not None:
         reason = f"{reason}: {summary.fault.message}"
+    sim_event = str(out.get("sim_event") or "")
+    if sim_event:
+        reason = f"{reason} (sim: {sim_event})"
     trial = TrialResult(object=object_name, seed=int(seed), outcome=Outcome(out["outcome"]),
                         completion_ratio=float(out["completion_ratio"]), success_time_s=out.get("success_time_s"),
                         duration_s=float(out.get("duration_s", summary.duration_s)), reason=reason)
     return {**trial.to_dict(), "index": int(index), "steps": int(summary.steps), "stop_reason": summary.stop_reason,
-            "state": summary.state.value, "episode": str(episode) if episode is not None else None}
+            "state": summary.state.value, "sim_event": sim_event,
+            "episode": str(episode) if episode is not None else None}
 
 
 def _scratch_dir(episodes_dir: Path) -> Path:

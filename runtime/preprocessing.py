@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import field_validator
 
 from vitac.runtime.config import ConfigModel, build_config
 from vitac.runtime.errors import InputError, describe_array

@@ -356,6 +356,13 @@ class TracingRun:
             self.runner.submit(self._request(t, now, frames, state_vec))
         target: JointTarget | None = None
         if sa is None:
+            horizon = self.policy.chunk_size / self.fps
+            if self.config.deadline_fault and self.runner.latency_estimate_s >= horizon:
+                raise ControllerFault(Fault(
+                    FaultKind.MISSED_DEADLINE, f"inference takes {self.runner.latency_estimate_s:.2f} s, longer than "
+                    f"the chunk's horizon of {horizon:.2f} s ({self.policy.chunk_size} actions at {self.fps:g} Hz): "
+                    f"every chunk arrives stale", time_s, {"latency_s": self.runner.latency_estimate_s,
+                                                           "horizon_s": horizon}))
             with self.lock:
                 self.streamer.stop()
                 held = self.streamer.position

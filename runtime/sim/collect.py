@@ -158,7 +158,7 @@ def _interpolate_and_step(env: SimEnvironment, q_from: np.ndarray, q_to: np.ndar
 def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None = None,
                        expert_config: ExpertConfig | None = None, writer: Any = None,
                        record_top: bool = True, max_duration_s: float | None = None,
-                       kinematics: YumiKinematics | None = None, label: str = "") -> EpisodeRun:
+                       kinematics: YumiKinematics | None = None, trial_name: str = "") -> EpisodeRun:
     """Run the scripted expert closed-loop for one episode (module docstring for the loop).
 
     Args:
@@ -170,7 +170,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
         record_top: render the top camera (needed when recording; the expert does not use it).
         max_duration_s: time limit [s]; default ``(L - s_0) / min speed + 5 s``.
         kinematics: shared :class:`YumiKinematics` (default: one per process).
-        label: object name for the trial (default ``object_name``).
+        trial_name: object name recorded in the trial (default ``object_name``).
 
     Returns:
         :class:`EpisodeRun` (the writer is left open; the caller stores the outcome and closes).
@@ -205,7 +205,6 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
         t_frame = k / fps
         tactile = env.cameras["tactile"].read().image
         state = env.robot.read_state()
-        ee = kin.ee_pose(state.joint_positions)
         cmd = expert.step(tactile, truth.arc_length_m, t_frame)
         ik = kin.solve_ik({"right": cmd.transform_tcp_to_world["right"]}, q_cmd)
         if not ik.success:
@@ -215,6 +214,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
                                  rotation_error_rad=ik.rotation_error_rad)
         q_new = ik.q
         if writer is not None:
+            ee = kin.ee_pose(state.joint_positions)
             top = env.cameras["top"].read().image if record_top else np.zeros((16, 16, 3), np.uint8)
             sim = truth.to_dict()
             sim.update(expert_stopped=float(cmd.stopped), expert_completion=cmd.completion,
@@ -243,9 +243,10 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
         if stop_frame is not None and k - stop_frame >= hold_frames:
             end_reason = "expert stopped at the end"
             break
-    trial = evaluate_trial(label or object_name, seed, max_arc_reached_m=max_arc, final_arc_m=truth.arc_length_m,
-                           length_m=preset.length_m, holding_at_end=truth.holding and truth.collision is None
-                           and lost_at is None, collision=truth.collision is not None, lost_at_arc_m=lost_at,
+    trial = evaluate_trial(trial_name or object_name, seed, max_arc_reached_m=max_arc,
+                           final_arc_m=truth.arc_length_m, length_m=preset.length_m,
+                           holding_at_end=truth.holding and lost_at is None,
+                           collision=truth.collision is not None, lost_at_arc_m=lost_at,
                            duration_s=frames / fps, reason=end_reason)
     details = {"max_arc_reached_m": max_arc, "final_arc_m": truth.arc_length_m, "length_m": preset.length_m,
                "lost_at_arc_m": lost_at, "collision": truth.collision, "event": truth.event,
@@ -276,7 +277,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
         label: write contact/completion labels after closing.
         filename: file name (default ``<object>_<seed>.hdf5`` or :func:`episode_filename`).
         tactile_codec: ``"png"`` (lossless, the episode file's default: labels exactly
-            recomputable) or ``"jpeg"`` (about 10x smaller files at 480 px; the labels then
+            recomputable) or ``"jpeg"`` (about 10x smaller tactile frames at 480 px; the labels then
             come from the decoded JPEG frames).
 
     Raises:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -212,7 +213,6 @@ def test_other_resolutions_and_grey_input():
         pos, ang = _errors(c, truth)
         assert pos <= POS_TOL_PX * size / 480 + 0.5 and ang <= ANGLE_TOL_DEG
     img, _ = render_tactile(scene)
-    import cv2
     grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     assert ContactExtractor().extract(grey) == ContactExtractor().extract(img)
 
@@ -229,6 +229,22 @@ def test_bad_tactile_inputs_are_input_errors_naming_the_argument(bad, what):
     with pytest.raises(InputError) as exc:
         ContactExtractor().extract(bad)
     assert exc.value.name == "tactile" and what in str(exc.value)
+
+
+def test_reference_from_a_stack_of_frames_is_their_mean():
+    """set_reference((N, H, W, 3)) uses the frames' mean; an empty or float stack is refused."""
+    scene = TactileScene(kind="blob", centre=(300.0, 200.0), markers=True, noise_sd=4.0)
+    img, truth = render_tactile(scene)
+    stack = np.stack([render_reference(scene, noise_seed=k) for k in range(8)])
+    ex = ContactExtractor()
+    ex.set_reference(stack)
+    assert ex.reference_shape == (480, 480, 3)
+    mean = np.rint(stack.mean(axis=0)).astype(np.uint8)
+    assert ex.extract(img) == ContactExtractor(reference=mean).extract(img)
+    assert _errors(ex.extract(img), truth)[0] <= POS_TOL_PX
+    for bad in (stack[:0], stack.astype(np.float32)):
+        with pytest.raises(InputError, match="reference"):
+            ex.set_reference(bad)
 
 
 def test_reference_shape_mismatch_and_bad_reference_are_input_errors():

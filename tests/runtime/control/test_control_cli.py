@@ -30,3 +30,25 @@ def test_trace_sim_with_a_missing_model_file_fails_cleanly(tmp_path, capsys):
     code = main(["trace", "--sim", "--model", str(tmp_path / "nope.onnx"), "--episodes-dir", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 1 and "nope.onnx" in err and "Traceback" not in err
+
+
+def test_controller_from_a_daemon_config_document(tmp_path):
+    """build_controller_from_config: the sim backend with the expert, and clear errors for bad documents."""
+    import pytest
+
+    from vitac.runtime.control import build_controller_from_config
+    from vitac.runtime.errors import ConfigError
+
+    c = build_controller_from_config({"backend": "sim", "policy": "expert", "episodes_dir": str(tmp_path),
+                                      "sim": {"object": "towel", "seed": 3, "image_size": 64, "realtime": False},
+                                      "controller": {"max_duration_s": 0.5}})
+    assert c.plant.object_name == "towel" and c.config.max_duration_s == 0.5
+    c.close()
+    with pytest.raises(ConfigError, match="backend"):
+        build_controller_from_config({"backend": "ur5"})
+    with pytest.raises(ConfigError, match="robot.cameras"):
+        build_controller_from_config({"backend": "egm", "robot": {"ports": {"left": 0, "right": 0}}})
+    with pytest.raises(ConfigError, match="max_tcp_speed"):
+        build_controller_from_config({"backend": "sim", "policy": "expert", "episodes_dir": str(tmp_path),
+                                      "sim": {"image_size": 64, "realtime": False},
+                                      "controller": {"max_tcp_speed": 5.0}})

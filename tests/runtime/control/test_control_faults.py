@@ -157,3 +157,11 @@ def test_a_latched_fault_refuses_start_until_reset(tmp_path):
     s = c.run_episode(timeout=60)
     assert s.state == ControllerState.STOPPED
     c.close()
+
+
+def test_inference_slower_than_the_chunk_horizon_faults(tmp_path):
+    """Latency longer than k / fps means every chunk arrives stale: missed_deadline, named in the message."""
+    c = sim_controller(tmp_path, HoldPolicy(k=10), config={"sim_inference_latency_s": 0.5})
+    s = _run_fault(c, FaultKind.MISSED_DEADLINE)
+    assert "horizon" in s.fault.message and s.fault.data["horizon_s"] == pytest.approx(10 / 30)
+    c.close()

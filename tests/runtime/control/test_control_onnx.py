@@ -65,3 +65,18 @@ def test_replay_reproduces_the_runs_predictions_and_reports_errors(tmp_path, sma
     for key in ("right_position_chunk_m", "right_rotation_chunk_rad", "gripper_chunk_m"):
         assert np.isfinite(doc["errors"][key]["mean"])
     assert doc["reproduction"]["completion_abs"]["max"] < 0.05
+
+
+def test_bench_control_prints_one_json_document_with_both_modes(small_onnx, capsys):
+    """`vitac bench control --json` (1 s per mode): one JSON document with the async and sync figures."""
+    import json
+
+    from vitac.cli import main
+
+    assert main(["bench", "control", "--model", str(small_onnx), "--repeats", "1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    names = {r["name"] for r in doc["results"]}
+    for mode in ("async", "sync"):
+        for fig in ("servo_period", "servo_period_deviation", "max_gap", "gaps_over_1.5_periods"):
+            assert f"{mode}_{fig}" in names
+    assert doc["bench"] == "control" and doc["config"]["seconds_per_mode"] == 1.0
