@@ -226,33 +226,37 @@ def run(options: BenchOptions) -> BenchReport:
             report.results.append(figure(f"profile_fp32_{op}", ms, "ms"))
         del prof
 
-        _log(f"quantizing int8 (QDQ, {len(calibration)} calibration frames)")
-        q = quantize_int8(art.model, calibration, reduce_range=not vnni)
         from vitac.export.frames import episode_samples
         from vitac.export.metadata import attach_metadata
 
-        rep = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
-                             episode_samples(held_out), {k: np.asarray(getattr(stats, k)) for k in
-                                                         ("state_mean", "state_std", "action_mean", "action_std")},
-                             raise_on_failure=False)
-        _log("int8 error on held-out frames:\n" + rep.table())
-        export_info = art.metadata.export.model_copy(update={"precision": "int8",
-                                                             "verification": {"int8": rep.to_dict()}})
-        attach_metadata(q.model, art.metadata.model_copy(update={"export": export_info}))
-        int8_path = write_model(q.model, tmp / "int8.onnx")
-        for row in rep.rows:
-            key = "actions_norm" if row.output.startswith("actions") else "completion"
-            report.results.append(figure(f"int8_vs_torch_{key}_mean_abs", row.mean_abs, "normalised" if
-                                         key == "actions_norm" else "1", max_abs=row.max_abs, bound=row.bound,
-                                         within_bound=row.ok))
-        report.config["int8_quantized_nodes"] = q.quantized_nodes
-        report.config["int8_float_ops"] = q.kept_float.get("float ops", [])
         report.config["int8_reduce_range"] = not vnni
-        _log("timing onnxruntime int8")
-        p8 = OnnxPolicy.load(int8_path, OnnxPolicyConfig(providers=["cpu"]))
-        t_int8 = _time_policy(p8, frame, n)
-        report.results.append(summarise("ort_int8", t_int8, "ms"))
-        report.results.append(figure("speedup_ort_int8_vs_fp32", med_ort / float(np.median(t_int8)), "x"))
+        variants = {"int8": False} if options.quick else {"int8": False, "int8_matmul": True}
+        for label, matmul in variants.items():
+            _log(f"quantizing {label} (QDQ, {'Conv+MatMul' if matmul else 'Conv'}, {len(calibration)} "
+                 f"calibration frames)")
+            q = quantize_int8(art.model, calibration, reduce_range=not vnni, matmul=matmul)
+            rep = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
+                                 episode_samples(held_out), {k: np.asarray(getattr(stats, k)) for k in
+                                                             ("state_mean", "state_std", "action_mean", "action_std")},
+                                 raise_on_failure=False)
+            _log(f"{label} error on held-out frames:\n" + rep.table())
+            export_info = art.metadata.export.model_copy(update={"precision": "int8",
+                                                                 "verification": {"int8": rep.to_dict()}})
+            attach_metadata(q.model, art.metadata.model_copy(update={"export": export_info}))
+            int8_path = write_model(q.model, tmp / f"{label}.onnx")
+            for row in rep.rows:
+                key = "actions_norm" if row.output.startswith("actions") else "completion"
+                report.results.append(figure(f"{label}_vs_torch_{key}_mean_abs", row.mean_abs, "normalised" if
+                                             key == "actions_norm" else "1", max_abs=row.max_abs, bound=row.bound,
+                                             within_bound=row.ok))
+            report.config[f"{label}_quantized_nodes"] = q.quantized_nodes
+            report.config[f"{label}_float_ops"] = q.kept_float.get("float ops", [])
+            _log(f"timing onnxruntime {label}")
+            p8 = OnnxPolicy.load(int8_path, OnnxPolicyConfig(providers=["cpu"]))
+            t_int8 = _time_policy(p8, frame, n)
+            report.results.append(summarise(f"ort_{label}", t_int8, "ms"))
+            report.results.append(figure(f"speedup_ort_{label}_vs_fp32", med_ort / float(np.median(t_int8)), "x"))
+            del p8
 
     src = "issue 5 (measured on this machine)"
     if paper:

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verify-frames", type=int, default=12, help="episode frames in the check")
     parser.add_argument("--calibration-frames", type=int, default=32, help="int8 calibration frames")
     parser.add_argument("--reduce-range", action="store_true", help="int8: 7-bit weights (x86 without VNNI)")
+    parser.add_argument("--int8-matmul", action="store_true", help="int8: quantize the transformer's MatMul/Gemm "
+                                                                   "too (faster, much less accurate)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -39,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     options = ExportOptions(precision=precision, verify=not args.no_verify, data_dir=args.data,
                             exporter=args.exporter, verify_frames=args.verify_frames,
                             calibration_frames=args.calibration_frames, reduce_range=args.reduce_range,
+                            int8_matmul=args.int8_matmul,
                             quiet=args.quiet)
     artifact = export_checkpoint(args.checkpoint, args.out, options)
     size = args.out.stat().st_size / 1e6

@@ -47,6 +47,7 @@ class ExportOptions:
         random_batches: random batches (of 2, which also exercises the dynamic batch).
         calibration_frames: int8 calibration frames (held-out frames are extra, other episodes).
         reduce_range: int8 7-bit weights (x86 without VNNI).
+        int8_matmul: int8 also for the transformer's MatMul/Gemm (off: see vitac.export.quantize).
         seed: for frame choice and random inputs.
         quiet: no progress lines.
     """
@@ -59,6 +60,7 @@ class ExportOptions:
     random_batches: int = 3
     calibration_frames: int = 32
     reduce_range: bool = False
+    int8_matmul: bool = False
     seed: int = 0
     quiet: bool = False
 
@@ -246,8 +248,9 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     elif options.precision == "int8":
         from vitac.export.quantize import quantize_int8
 
-        with steps(f"quantize to int8 (QDQ, calibrated on {len(calibration)} episode frames)"):
-            res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range)
+        with steps(f"quantize to int8 (QDQ, {'Conv+MatMul' if options.int8_matmul else 'Conv'}, calibrated on "
+                   f"{len(calibration)} episode frames)"):
+            res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range, matmul=options.int8_matmul)
             final, kept = res.model, res.kept_float
     if options.precision != "fp32":
         import onnx

@@ -6,12 +6,15 @@ than fp32. Choices:
 
 - QDQ format, activations uint8 (asymmetric), weights int8 per output channel (U8S8: the
   fast path of onnxruntime's MLAS kernels on x86 and Arm);
-- only ``Conv``, ``MatMul`` and ``Gemm`` with a weight operand are quantized (the ~57 GFLOP
-  of the paper model are almost all there); everything else stays float: the input
-  normalisation and the action de-normalisation (raw units), ``LayerNormalization``,
-  ``Softmax``, the attention products ``Q K^T`` and ``A V`` (activation x activation, a small
-  share of the FLOPs and the largest int8 error source after the convolutions), the
-  positional additions, the residual ``Add``s and the completion ``Sigmoid``; and the state
+- only the convolutions (the two ResNet18s: 33.5 of the paper model's 50 GFLOP) are
+  quantized by default. The transformer's ``MatMul``/``Gemm`` stay float: with per-tensor
+  activation scales its post-LayerNorm activations (a few large outlier channels, as in
+  any transformer) lose too much; measured on a trained ``small`` sim policy (held-out sim
+  frames): all weight ops int8 -> mean action error 0.039 (bound 0.02), convolutions only
+  -> 0.0028. ``matmul=True`` (``--int8-matmul``) quantizes them too, for experiments;
+- always float: the input normalisation and the action de-normalisation (raw units),
+  ``LayerNormalization``, ``Softmax``, the attention products ``Q K^T`` and ``A V``, the
+  positional additions, the residual ``Add``s, the completion ``Sigmoid``, and the state
   input path and the output heads (:func:`io_path_nodes`: a few kFLOP, but the actions are
   the state plus a small motion, so 8-bit steps there land directly in the actions);
 - MinMax calibration over frames from episode files (preprocessed like the runtime does),
@@ -36,7 +39,7 @@ from vitac.export.fp16 import float32_nodes
 
 __all__ = ["QUANTIZED_OPS", "CALIBRATION_GROUP", "Int8Result", "io_path_nodes", "quantize_int8"]
 
-QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
+QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")  # what may be quantized; MatMul/Gemm only with matmul=True
 CALIBRATION_GROUP = 4
 
 
@@ -99,7 +102,8 @@ def io_path_nodes(model: onnx.ModelProto) -> list[str]:
     return sorted(out)
 
 
-def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_range: bool = False) -> Int8Result:
+def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_range: bool = False,
+                  matmul: bool = False) -> Int8Result:
     """Static QDQ quantization of ``model`` calibrated on ``calibration`` frames.
 
     Args:
@@ -107,6 +111,7 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
         calibration: frames ``(name, state, top, tactile)`` from :func:`~vitac.export.frames.episode_frames`.
         reduce_range: quantize weights to 7 bits (for x86 CPUs without VNNI, where the
             u8 x s8 pair-sum instruction can saturate); off for VNNI and Arm.
+        matmul: quantize the transformer's weight ``MatMul``/``Gemm`` too (see the module docstring).
 
     Raises:
         ValueError: no calibration frames.
@@ -124,18 +129,20 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
                          if n.op_type == "MatMul" and not any(i in weights for i in n.input)]
     keep["io_path"] = io_path_nodes(model)
     exclude = sorted({n for names in keep.values() for n in names})
-    n_quant = sum(1 for n in model.graph.node if n.op_type in QUANTIZED_OPS and n.name not in exclude)
+    ops = list(QUANTIZED_OPS) if matmul else ["Conv"]
+    n_quant = sum(1 for n in model.graph.node if n.op_type in ops and n.name not in exclude)
     with tempfile.TemporaryDirectory(prefix="vitac-int8-") as tmp:
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         onnx.save_model(model, src)
         quantize_static(str(src), str(dst), _Reader(calibration), quant_format=QuantFormat.QDQ,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
-                        reduce_range=reduce_range, op_types_to_quantize=list(QUANTIZED_OPS),
+                        reduce_range=reduce_range, op_types_to_quantize=ops,
                         nodes_to_exclude=exclude, calibrate_method=CalibrationMethod.MinMax,
                         extra_options={"CalibMaxIntermediateOutputs": group,
                                        "ActivationSymmetric": False, "WeightSymmetric": True})
         quantized = onnx.load_model(dst)
     quantized.ir_version = max(model.ir_version, 8)
     keep["float ops"] = sorted({n.op_type for n in quantized.graph.node
-                                if n.op_type not in QUANTIZED_OPS + ("QuantizeLinear", "DequantizeLinear")})
+                                if n.op_type not in ("QuantizeLinear", "DequantizeLinear")
+                                and not (n.op_type in ops and n.name not in exclude)})
     return Int8Result(quantized, keep, n_quant, len(calibration))

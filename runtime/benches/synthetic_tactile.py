@@ -10,7 +10,9 @@ GelSight-type pad looks like to the contact pipeline of paper section IV-C —
 - the object's imprint: a ``"band"`` (a cable, shoelace or hem crossing the whole pad,
   running off two opposite edges) or a ``"blob"`` (an elliptical press, e.g. the object's
   end) at a known centre and angle, brighter (``"bright"``) or darker (``"dark"``) than the
-  gel, with a dome profile, one-sided shading and optional fabric texture,
+  gel, with a dome profile, one-sided shading and optional fabric texture — or, with
+  ``style="photometric"``, as a real GelSight shows a smooth indentation: colour shading on
+  its slopes (each colour lit from another side) and a nearly unchanged flat middle,
 - Gaussian sensor noise.
 
 Conventions as the rest of the project: RGB ``uint8 (H, W, 3)``, pixel ``u`` = column,

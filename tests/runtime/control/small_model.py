@@ -23,5 +23,6 @@ def export_small_model(out: Path, start_state: np.ndarray) -> Path:
     stats = NormalisationStats.from_arrays(states, states, std_floor=1e-4)
     extra = {"preprocessing": {c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
              "train_config": cfg.model_dump(mode="json"), "dataset_fingerprint": None}
-    art = build_export(model, cfg.policy, stats, extra, ExportOptions(verify=False, quiet=True))
+    # the TorchScript exporter: 4x faster to export than dynamo; the runtime contract is the same
+    art = build_export(model, cfg.policy, stats, extra, ExportOptions(verify=False, quiet=True, exporter="torchscript"))
     return write_model(art.model, out)
