@@ -43,5 +43,19 @@ ABLATION_ARGS ?=
 ablation: $(VENV)/.installed
 	$(VENV)/bin/python -m vitac.train.ablation --out ablation $(ABLATION_ARGS)
 
+# The bundled simulator policy, produced with the project's own commands only:
+# 25 scripted-expert demos per seen object -> `small` training -> verified ONNX export ->
+# a 50-trial-per-object closed-loop evaluation on all six objects written beside it.
+SIM_DATA ?= data/sim-seen
+SIM_RUN ?= runs/sim-small
+SIM_MODEL := runtime/assets/sim_policy.onnx
+sim-model: $(VENV)/.installed
+	$(VENV)/bin/vitac sim collect --out $(SIM_DATA) --episodes 25 --image-size 96 --seed 100 --workers 2 --overwrite
+	$(VENV)/bin/vitac train --data $(SIM_DATA) --config small --out $(SIM_RUN) --plot
+	$(VENV)/bin/vitac export $(SIM_RUN) --out $(SIM_MODEL) --data $(SIM_DATA)
+	$(VENV)/bin/vitac model info $(SIM_MODEL) --json > runtime/assets/sim_policy.json
+	$(VENV)/bin/vitac eval --model $(SIM_MODEL) --objects all --trials 50 --seed 0 --workers 2 \
+	  --json --plot runtime/assets/sim_policy_eval.png > runtime/assets/sim_policy_eval.json
+
 clean:
 	rm -rf $(VENV) $(RUNTIME_VENV) build dist *.egg-info

@@ -41,13 +41,13 @@ class SimBackendConfig(ConfigModel):
     Attributes:
         object: simulator object preset traced by default.
         seed: layout seed of the first trace (incremented per trace).
-        image_size: top-camera and tactile render size [px].
+        image_size: top-camera and tactile render size [px] (96: the bundled policy's input).
         realtime: pace the simulator at wall-clock time (the daemon does; eval does not).
     """
 
     object: str = "cable"
     seed: int = 0
-    image_size: int = Field(128, ge=32, le=1024)
+    image_size: int = Field(96, ge=32, le=1024)
     realtime: bool = True
 
 
