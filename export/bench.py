@@ -14,7 +14,9 @@ on the CPU, after warm-up:
 - the error between PyTorch and onnxruntime (normalised actions, completion), the model's
   FLOPs (``torch.utils.flop_counter``) and this machine's fp32 GEMM rate, from which the
   compute ceiling ``FLOPs / GEMM rate`` follows;
-- ratios (unit ``x``): PyTorch / ORT, ORT / ceiling, fp32 / int8.
+- ratios (unit ``x``): PyTorch / ORT (all cores, and one thread each: on a contended
+  machine PyTorch's OpenMP pool degrades far more than onnxruntime's, so the one-thread
+  ratio is the fairer one there), ORT / ceiling, fp32 / int8.
 
 The weights are random (a fresh model of the chosen preset, seed 0) and the episodes are
 synthetic (:mod:`vitac.export.synthetic`): speed does not depend on the weights' values;
@@ -203,6 +205,12 @@ def run(options: BenchOptions) -> BenchReport:
         report.results.append(figure("speedup_ort_fp32_vs_torch", med_torch / med_ort, "x"))
         report.results.append(figure("ort_fp32_over_ceiling", med_ort / ceiling_ms, "x"))
 
+        _log("timing PyTorch eager, 1 thread")
+        torch.set_num_threads(1)
+        with torch.no_grad():
+            t_torch_1 = time_calls(lambda: wrapper(*t_in), max(3, n // 2), warmup=2)
+        torch.set_num_threads(cores)
+        report.results.append(summarise("torch_eager_threads_1", t_torch_1, "ms"))
         settings = {"threads_1": {"intra_op_threads": 1}, "opt_basic": {"graph_optimization": "basic"},
                     "opt_extended": {"graph_optimization": "extended"}}
         if options.quick:
@@ -210,8 +218,11 @@ def run(options: BenchOptions) -> BenchReport:
         for label, over in settings.items():
             _log(f"timing onnxruntime fp32 setting {label}")
             p = OnnxPolicy.load(fp32_path, OnnxPolicyConfig(providers=["cpu"], **over))
-            report.results.append(summarise(f"ort_fp32_{label}", _time_policy(p, frame, max(3, n // 2)), "ms",
-                                            setting=over))
+            times = _time_policy(p, frame, max(3, n // 2))
+            report.results.append(summarise(f"ort_fp32_{label}", times, "ms", setting=over))
+            if label == "threads_1":
+                report.results.append(figure("speedup_ort_fp32_vs_torch_threads_1",
+                                             float(np.median(t_torch_1)) / float(np.median(times)), "x"))
             del p
 
         _log("profiling onnxruntime fp32")

@@ -64,6 +64,19 @@ class ExportOptions:
     seed: int = 0
     quiet: bool = False
 
+    def __post_init__(self) -> None:
+        if self.precision not in ("fp32", "fp16", "int8"):
+            raise ConfigError("precision", self.precision, "expected fp32, fp16 or int8")
+        if self.exporter not in ("dynamo", "torchscript"):
+            raise ConfigError("exporter", self.exporter, "expected dynamo or torchscript")
+        for name in ("verify_frames", "random_batches", "calibration_frames"):
+            if getattr(self, name) < 0:
+                raise ConfigError(name, getattr(self, name), "must be >= 0")
+        if self.precision == "int8" and self.calibration_frames < 1:
+            raise ConfigError("calibration_frames", self.calibration_frames, "int8 needs at least one frame")
+        if self.data_dir is not None:
+            self.data_dir = Path(self.data_dir)
+
 
 @dataclasses.dataclass
 class ExportArtifact:

@@ -25,7 +25,8 @@ The final-5 % boundary is inclusive: a final contact exactly at ``0.95 L`` is a 
 Metrics: the *completion ratio* is ``||p_T - p_0|| / L`` with ``p_T`` the final contact
 point, or the point where the grasp was lost (paper IV-D), clipped to ``[0, 1]``; in the
 simulator the traced segment is taut, so the arc position equals ``||p_T - p_0||``. The
-*success time* is the trial's duration from start to the stop, for successful trials only.
+*success time* is the time from the start to the stop (the task complete; a recording may
+go on holding still after it), for successful trials only.
 
 Rates are reported with Wilson score 95 % intervals, as in the paper's tables.
 Pure numpy; JSON-friendly dictionaries throughout.
@@ -165,8 +166,8 @@ class TrialResult:
         seed: the trial's seed (or episode index for real runs).
         outcome: the :class:`Outcome`.
         completion_ratio: ``||p_T - p_0|| / L`` in [0, 1].
-        success_time_s: trial duration in [s] when successful, else None.
-        duration_s: trial duration from start to stop in [s].
+        success_time_s: time to complete the task in [s] (start to stop) when successful, else None.
+        duration_s: trial duration from start to end in [s] (the recorded length).
         reason: one line saying why the trial ended / was classified so.
     """
 
@@ -201,18 +202,22 @@ class TrialResult:
 
 def evaluate_trial(object: str, seed: int, *, max_arc_reached_m: float, final_arc_m: float, length_m: float,
                    holding_at_end: bool, collision: bool, lost_at_arc_m: float | None, duration_s: float,
-                   reason: str = "", final_fraction: float = 0.05) -> TrialResult:
+                   reason: str = "", final_fraction: float = 0.05,
+                   completed_at_s: float | None = None) -> TrialResult:
     """Classify a trial and compute its metrics in one go (arguments as :func:`classify_outcome`).
 
     Args:
-        duration_s: time from the start of the trial to its stop in [s].
+        duration_s: time from the start of the trial to its end in [s].
+        completed_at_s: when the task was complete [s] (the stop decision), if the trial went
+            on recording after it; the success time is this, else ``duration_s``.
     """
     outcome = classify_outcome(max_arc_reached_m, final_arc_m, length_m, holding_at_end, collision,
                                lost_at_arc_m, final_fraction)
     duration = _finite("duration_s", duration_s, 0.0)
+    done = duration if completed_at_s is None else min(_finite("completed_at_s", completed_at_s, 0.0), duration)
     return TrialResult(object=object, seed=int(seed), outcome=outcome,
                        completion_ratio=completion_ratio(final_arc_m, length_m, lost_at_arc_m),
-                       success_time_s=duration if outcome is Outcome.SUCCESS else None,
+                       success_time_s=done if outcome is Outcome.SUCCESS else None,
                        duration_s=duration, reason=reason)
 
 

@@ -247,7 +247,8 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
                            final_arc_m=truth.arc_length_m, length_m=preset.length_m,
                            holding_at_end=truth.holding and lost_at is None,
                            collision=truth.collision is not None, lost_at_arc_m=lost_at,
-                           duration_s=frames / fps, reason=end_reason)
+                           duration_s=frames / fps, reason=end_reason,
+                           completed_at_s=None if stop_frame is None else stop_frame / fps)
     details = {"max_arc_reached_m": max_arc, "final_arc_m": truth.arc_length_m, "length_m": preset.length_m,
                "lost_at_arc_m": lost_at, "collision": truth.collision, "event": truth.event,
                "stop_time_s": None if stop_frame is None else stop_frame / fps, "ik_failures": ik_failures,

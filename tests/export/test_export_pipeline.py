@@ -205,3 +205,13 @@ def test_int8_without_episode_frames_is_refused(setup):
     model, config, stats, extra = load_checkpoint(setup["checkpoint"])
     with pytest.raises(ConfigError, match="data"):
         build_export(model, config, stats, extra, ExportOptions(precision="int8", quiet=True))
+
+
+def test_export_options_are_validated():
+    """An unknown precision/exporter or a negative frame count is a ConfigError naming the field."""
+    for kwargs, field in (({"precision": "fp8"}, "precision"), ({"exporter": "jit"}, "exporter"),
+                          ({"verify_frames": -1}, "verify_frames"),
+                          ({"precision": "int8", "calibration_frames": 0}, "calibration_frames")):
+        with pytest.raises(ConfigError) as info:
+            ExportOptions(**kwargs)
+        assert info.value.field == field

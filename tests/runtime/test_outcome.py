@@ -109,7 +109,7 @@ def test_wilson_interval_handles_zero_trials_and_rejects_bad_counts():
 
 
 def test_evaluate_trial_sets_success_time_only_for_successes():
-    """evaluate_trial fills success_time_s for successes and None otherwise."""
+    """evaluate_trial fills success_time_s (the stop time when given) for successes and None otherwise."""
     ok = evaluate_trial("cable", 1, max_arc_reached_m=0.78, final_arc_m=0.78, length_m=L, holding_at_end=True,
                         collision=False, lost_at_arc_m=None, duration_s=12.5)
     bad = evaluate_trial("cable", 2, max_arc_reached_m=0.3, final_arc_m=0.3, length_m=L, holding_at_end=False,
@@ -117,6 +117,9 @@ def test_evaluate_trial_sets_success_time_only_for_successes():
     assert ok.outcome is Outcome.SUCCESS and ok.success_time_s == 12.5
     assert bad.outcome is Outcome.OBJECT_DROPPING and bad.success_time_s is None
     assert bad.completion_ratio == pytest.approx(0.375)
+    held = evaluate_trial("cable", 3, max_arc_reached_m=0.78, final_arc_m=0.78, length_m=L, holding_at_end=True,
+                          collision=False, lost_at_arc_m=None, duration_s=12.5, completed_at_s=11.9)
+    assert held.success_time_s == 11.9 and held.duration_s == 12.5
 
 
 def test_outcome_table_counts_rates_and_round_trips_json():

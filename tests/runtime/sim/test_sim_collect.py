@@ -52,6 +52,8 @@ def test_collect_writes_valid_labelled_episodes(collected):
             for key in ("arc_length_m", "offset_m", "contact_uv_px", "completion_true", "holding", "expert_stopped"):
                 assert key in ep.sim and ep.sim[key].shape[0] == n
             assert np.all(ep.sim["holding"] == 1.0)
+            # good but not ideal: the object wanders off the pad centre by more than a millimetre
+            assert np.nanmax(np.abs(ep.sim["offset_m"])) > 1e-3
             assert np.all(np.diff(ep.sim["arc_length_m"]) > -1e-3)
             # labels: contact found on every frame, completion rises to 1, close to the sim truth
             lab = ep.labels
