@@ -241,11 +241,10 @@ def run(options: BenchOptions) -> BenchReport:
         from vitac.export.metadata import attach_metadata
 
         report.config["int8_reduce_range"] = not vnni
-        variants = {"int8": False} if options.quick else {"int8": False, "int8_matmul": True}
-        for label, matmul in variants.items():
-            _log(f"quantizing {label} (QDQ, {'Conv+MatMul' if matmul else 'Conv'}, {len(calibration)} "
-                 f"calibration frames)")
-            q = quantize_int8(art.model, calibration, reduce_range=not vnni, matmul=matmul)
+        variants = {"int8": "mixed"} if options.quick else {"int8": "mixed", "int8_conv": "conv", "int8_all": "all"}
+        for label, ops in variants.items():
+            _log(f"quantizing {label} (QDQ, ops {ops}, {len(calibration)} calibration frames)")
+            q = quantize_int8(art.model, calibration, reduce_range=not vnni, ops=ops)
             rep = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
                                  episode_samples(held_out), {k: np.asarray(getattr(stats, k)) for k in
                                                              ("state_mean", "state_std", "action_mean", "action_std")},

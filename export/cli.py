@@ -29,8 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verify-frames", type=int, default=12, help="episode frames in the check")
     parser.add_argument("--calibration-frames", type=int, default=32, help="int8 calibration frames")
     parser.add_argument("--reduce-range", action="store_true", help="int8: 7-bit weights (x86 without VNNI)")
-    parser.add_argument("--int8-matmul", action="store_true", help="int8: quantize the transformer's MatMul/Gemm "
-                                                                   "too (faster, much less accurate)")
+    parser.add_argument("--int8-ops", choices=["conv", "mixed", "all"], default="mixed",
+                        help="int8: which weight ops to quantize (default mixed: convolutions and the transformer "
+                             "linears except the feed-forward's second; all: also that one, faster but far less "
+                             "accurate; conv: convolutions only)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -41,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     options = ExportOptions(precision=precision, verify=not args.no_verify, data_dir=args.data,
                             exporter=args.exporter, verify_frames=args.verify_frames,
                             calibration_frames=args.calibration_frames, reduce_range=args.reduce_range,
-                            int8_matmul=args.int8_matmul,
+                            int8_ops=args.int8_ops,
                             quiet=args.quiet)
     artifact = export_checkpoint(args.checkpoint, args.out, options)
     size = args.out.stat().st_size / 1e6

@@ -47,7 +47,8 @@ class ExportOptions:
         random_batches: random batches (of 2, which also exercises the dynamic batch).
         calibration_frames: int8 calibration frames (held-out frames are extra, other episodes).
         reduce_range: int8 7-bit weights (x86 without VNNI).
-        int8_matmul: int8 also for the transformer's MatMul/Gemm (off: see vitac.export.quantize).
+        int8_ops: ``mixed`` (default), ``conv`` or ``all``: which weight ops int8 quantizes
+            (see :mod:`vitac.export.quantize`).
         seed: for frame choice and random inputs.
         quiet: no progress lines.
     """
@@ -60,7 +61,7 @@ class ExportOptions:
     random_batches: int = 3
     calibration_frames: int = 32
     reduce_range: bool = False
-    int8_matmul: bool = False
+    int8_ops: Literal["conv", "mixed", "all"] = "mixed"
     seed: int = 0
     quiet: bool = False
 
@@ -72,6 +73,8 @@ class ExportOptions:
         for name in ("verify_frames", "random_batches", "calibration_frames"):
             if getattr(self, name) < 0:
                 raise ConfigError(name, getattr(self, name), "must be >= 0")
+        if self.int8_ops not in ("conv", "mixed", "all"):
+            raise ConfigError("int8_ops", self.int8_ops, "expected conv, mixed or all")
         if self.precision == "int8" and self.calibration_frames < 1:
             raise ConfigError("calibration_frames", self.calibration_frames, "int8 needs at least one frame")
         if self.data_dir is not None:
@@ -261,9 +264,9 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     elif options.precision == "int8":
         from vitac.export.quantize import quantize_int8
 
-        with steps(f"quantize to int8 (QDQ, {'Conv+MatMul' if options.int8_matmul else 'Conv'}, calibrated on "
+        with steps(f"quantize to int8 (QDQ, ops {options.int8_ops}, calibrated on "
                    f"{len(calibration)} episode frames)"):
-            res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range, matmul=options.int8_matmul)
+            res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range, ops=options.int8_ops)
             final, kept = res.model, res.kept_float
     if options.precision != "fp32":
         import onnx

@@ -6,12 +6,14 @@ than fp32. Choices:
 
 - QDQ format, activations uint8 (asymmetric), weights int8 per output channel (U8S8: the
   fast path of onnxruntime's MLAS kernels on x86 and Arm);
-- only the convolutions (the two ResNet18s: 33.5 of the paper model's 50 GFLOP) are
-  quantized by default. The transformer's ``MatMul``/``Gemm`` stay float: with per-tensor
-  activation scales its post-LayerNorm activations (a few large outlier channels, as in
-  any transformer) lose too much; measured on a trained ``small`` sim policy (held-out sim
-  frames): all weight ops int8 -> mean action error 0.039 (bound 0.02), convolutions only
-  -> 0.0028. ``matmul=True`` (``--int8-matmul``) quantizes them too, for experiments;
+- what is quantized (``ops``): ``mixed`` (default) = the convolutions (the two ResNet18s,
+  33.5 of the paper model's 50 GFLOP) and the transformer's weight ``MatMul``/``Gemm``
+  *except the feed-forward's second linear* (the one fed by a ``ReLU``): its input is
+  heavy-tailed and does not fit one per-tensor 8-bit scale. Measured on a trained
+  ``small`` sim policy (F's run, epoch 55, held-out sim frames), mean / max normalised
+  action error: ``all`` weight ops 0.039 / 0.48 (bound 0.02), ``mixed`` 0.0056 / 0.08,
+  ``conv`` only 0.0028 / 0.06; the second linear alone accounts for 0.036. ``conv`` and
+  ``all`` stay selectable (``--int8-ops``);
 - always float: the input normalisation and the action de-normalisation (raw units),
   ``LayerNormalization``, ``Softmax``, the attention products ``Q K^T`` and ``A V``, the
   positional additions, the residual ``Add``s, the completion ``Sigmoid``, and the state
@@ -37,9 +39,12 @@ import onnx
 
 from vitac.export.fp16 import float32_nodes
 
-__all__ = ["QUANTIZED_OPS", "CALIBRATION_GROUP", "Int8Result", "io_path_nodes", "quantize_int8"]
+__all__ = ["QUANTIZED_OPS", "INT8_OPS", "CALIBRATION_GROUP", "Int8Result", "io_path_nodes", "after_relu_nodes",
+           "quantize_int8"]
 
-QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")  # what may be quantized; MatMul/Gemm only with matmul=True
+QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
+#: ``ops`` choices: which weight ops are quantized.
+INT8_OPS = ("conv", "mixed", "all")
 CALIBRATION_GROUP = 4
 
 
@@ -102,8 +107,21 @@ def io_path_nodes(model: onnx.ModelProto) -> list[str]:
     return sorted(out)
 
 
+def after_relu_nodes(model: onnx.ModelProto) -> list[str]:
+    """Weight ``MatMul``/``Gemm`` nodes whose activation input comes from a ``Relu`` (FFN second linear)."""
+    producers = {o: n for n in model.graph.node for o in n.output}
+    weights = {i.name for i in model.graph.initializer}
+    out = []
+    for node in model.graph.node:
+        if node.op_type in ("MatMul", "Gemm"):
+            acts = [i for i in node.input[:2] if i not in weights]
+            if len(acts) == 1 and acts[0] in producers and producers[acts[0]].op_type == "Relu":
+                out.append(node.name)
+    return out
+
+
 def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_range: bool = False,
-                  matmul: bool = False) -> Int8Result:
+                  ops: str = "mixed") -> Int8Result:
     """Static QDQ quantization of ``model`` calibrated on ``calibration`` frames.
 
     Args:
@@ -111,7 +129,7 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
         calibration: frames ``(name, state, top, tactile)`` from :func:`~vitac.export.frames.episode_frames`.
         reduce_range: quantize weights to 7 bits (for x86 CPUs without VNNI, where the
             u8 x s8 pair-sum instruction can saturate); off for VNNI and Arm.
-        matmul: quantize the transformer's weight ``MatMul``/``Gemm`` too (see the module docstring).
+        ops: ``conv`` | ``mixed`` | ``all`` (see the module docstring).
 
     Raises:
         ValueError: no calibration frames.
@@ -120,6 +138,8 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
 
     if not calibration:
         raise ValueError("int8 quantization needs calibration frames from episode files")
+    if ops not in INT8_OPS:
+        raise ValueError(f"int8 ops {ops!r}: expected one of {INT8_OPS}")
     # onnxruntime computes the ranges every `group` frames and fails ("No data is collected")
     # when the frame count is a multiple of it: pick a group size that leaves a remainder.
     group = next((g for g in (CALIBRATION_GROUP, 3, 5, 7, 6, 2) if len(calibration) % g), None)
@@ -128,15 +148,17 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
     keep["attention"] = [n.name for n in model.graph.node  # activation x activation (Q K^T, A V)
                          if n.op_type == "MatMul" and not any(i in weights for i in n.input)]
     keep["io_path"] = io_path_nodes(model)
+    if ops == "mixed":
+        keep["ffn_second_linear"] = after_relu_nodes(model)
     exclude = sorted({n for names in keep.values() for n in names})
-    ops = list(QUANTIZED_OPS) if matmul else ["Conv"]
-    n_quant = sum(1 for n in model.graph.node if n.op_type in ops and n.name not in exclude)
+    op_types = list(QUANTIZED_OPS) if ops != "conv" else ["Conv"]
+    n_quant = sum(1 for n in model.graph.node if n.op_type in op_types and n.name not in exclude)
     with tempfile.TemporaryDirectory(prefix="vitac-int8-") as tmp:
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         onnx.save_model(model, src)
         quantize_static(str(src), str(dst), _Reader(calibration), quant_format=QuantFormat.QDQ,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=True,
-                        reduce_range=reduce_range, op_types_to_quantize=ops,
+                        reduce_range=reduce_range, op_types_to_quantize=op_types,
                         nodes_to_exclude=exclude, calibrate_method=CalibrationMethod.MinMax,
                         extra_options={"CalibMaxIntermediateOutputs": group,
                                        "ActivationSymmetric": False, "WeightSymmetric": True})
@@ -144,5 +166,5 @@ def quantize_int8(model: onnx.ModelProto, calibration: Sequence[tuple], reduce_r
     quantized.ir_version = max(model.ir_version, 8)
     keep["float ops"] = sorted({n.op_type for n in quantized.graph.node
                                 if n.op_type not in ("QuantizeLinear", "DequantizeLinear")
-                                and not (n.op_type in ops and n.name not in exclude)})
+                                and not (n.op_type in op_types and n.name not in exclude)})
     return Int8Result(quantized, keep, n_quant, len(calibration))

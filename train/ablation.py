@@ -127,7 +127,7 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
                   episodes: int = 25, epochs: int | None = None, trials: int = 25, seed: int = 0,
                   config: str = "small", image_size: int | None = None, collect_size: int | None = None,
                   max_duration_s: float | None = None, workers: int = 1, device: str | None = None,
-                  batch_size: int | None = None, exporter: str = "torchscript",
+                  batch_size: int | None = None, exporter: str = "dynamo",
                   extra_train: Sequence[str] = ()) -> AblationPlan:
     """Build (not run) the ablation's commands.
 
@@ -147,7 +147,9 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
         workers: processes for collection and evaluation.
         device: training device (``cpu``, ``cuda``, ``auto``; None = the preset's ``auto``).
         batch_size: training batch size override.
-        exporter: ``vitac export --exporter`` (``torchscript`` is the fast one).
+        exporter: ``vitac export --exporter``; ``dynamo`` (the default) keeps the input of an
+            ablated camera in the graph, the TorchScript exporter prunes it (``w/o Vision``
+            then fails verification).
         extra_train: further ``vitac train`` arguments (``--set KEY=VALUE`` ...).
 
     Raises:
@@ -341,8 +343,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="processes for collection and evaluation")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None, help="training device")
     parser.add_argument("--batch-size", type=int, default=None, help="training batch size")
-    parser.add_argument("--exporter", choices=["dynamo", "torchscript"], default="torchscript",
-                        help="vitac export --exporter (default torchscript, the fast one)")
+    parser.add_argument("--exporter", choices=["dynamo", "torchscript"], default="dynamo",
+                        help="vitac export --exporter (default dynamo: it keeps an ablated camera's input)")
     parser.add_argument("--train-arg", action="append", default=[], metavar="ARG",
                         help="extra `vitac train` argument (repeatable), e.g. --train-arg=--set=optim.lr=1e-4")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")

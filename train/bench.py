@@ -12,8 +12,8 @@ loading is not timed (the trainer caches decoded frames in memory).
   3.8 samples/s), and our ``small`` preset at its own shapes.
 
 Each figure is reported in the trainer's default precision (bf16 autocast where the CPU has
-bf16 units) and in fp32, with all cores and with one thread (``_t2``/``_t1``). The LeRobot figures were measured once on this machine (issue 4)
-and are quoted, not re-run here.
+bf16 units) and in fp32, with all cores and with one thread (``_t2``/``_t1``). The LeRobot
+figures were measured once on this machine (issue 4) and are quoted, not re-run here.
 """
 from __future__ import annotations
 

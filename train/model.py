@@ -133,7 +133,8 @@ class ViTacACT(nn.Module):
         feat = self.feature_proj[camera](self.backbones[camera](image))  # (B, D, h, w)
         b, d, h, w = feat.shape
         tokens = feat.flatten(2).transpose(1, 2)  # (B, h·w, D)
-        pos = sinusoidal_2d(h, w, d, device=feat.device).to(tokens.dtype) + self.modality[camera].to(tokens.dtype)
+        pos = sinusoidal_2d(h, w, self.config.d_model, device=feat.device).to(tokens.dtype)
+        pos = pos + self.modality[camera].to(tokens.dtype)
         return tokens, pos.unsqueeze(0)
 
     def forward(self, state: torch.Tensor, top: torch.Tensor, tactile: torch.Tensor,

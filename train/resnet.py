@@ -91,7 +91,8 @@ class ResNet18(nn.Module):
         in_ch = width
         for i, ch in enumerate(chans):
             stride = 1 if i == 0 else 2
-            setattr(self, f"layer{i + 1}", nn.Sequential(BasicBlock(in_ch, ch, stride, norm), BasicBlock(ch, ch, 1, norm)))
+            blocks = nn.Sequential(BasicBlock(in_ch, ch, stride, norm), BasicBlock(ch, ch, 1, norm))
+            setattr(self, f"layer{i + 1}", blocks)
             in_ch = ch
         for m in self.modules():  # torchvision's initialisation
             if isinstance(m, nn.Conv2d):

@@ -22,7 +22,6 @@ import os
 import random
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
