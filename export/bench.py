@@ -121,11 +121,11 @@ def run(options: BenchOptions) -> BenchReport:
     import torch
 
     from vitac.export.frames import episode_frames, split_frames
-    from vitac.export.pipeline import ExportOptions, build_export, write_model
+    from vitac.export.pipeline import ExportOptions, build_export, ort_runner, torch_runner, write_model
     from vitac.export.quantize import quantize_int8
     from vitac.export.synthetic import write_synthetic_episodes
     from vitac.export.verify import verify_session
-    from vitac.export.pipeline import ort_runner, torch_runner
+    from vitac.export.wrapper import InferenceWrapper
     from vitac.runtime.episode import Episode, list_episodes
     from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
     from vitac.train.configuration import preset
@@ -170,8 +170,8 @@ def run(options: BenchOptions) -> BenchReport:
         frames = episode_frames(tmp / "episodes", extra["preprocessing"], 24, seed=1)
         calibration, held_out = split_frames(frames)
         frame = held_out[0]
-        wrapper = __import__("vitac.export.wrapper", fromlist=["InferenceWrapper"]).InferenceWrapper(
-            model, {k: getattr(stats, k) for k in ("state_mean", "state_std", "action_mean", "action_std")}).eval()
+        wrapper = InferenceWrapper(model, {k: getattr(stats, k) for k in
+                                           ("state_mean", "state_std", "action_mean", "action_std")}).eval()
         t_in = (torch.from_numpy(frame[1][None]), torch.from_numpy(frame[2][None]), torch.from_numpy(frame[3][None]))
 
         flops = model_flops(wrapper, t_in)

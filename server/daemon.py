@@ -34,10 +34,24 @@ def check_bind(config: DaemonConfig, token: str | None) -> None:
 
 
 def build_controller(config: DaemonConfig) -> Any:
-    """The TracingController the config describes (simulator or ABB EGM backend)."""
+    """The TracingController the config describes (simulator or ABB EGM backend).
+
+    On the simulator with ``policy: onnx`` and no ``model``, the bundled simulator policy
+    (``vitac.runtime.assets/sim_policy.onnx``) is loaded when it is shipped.
+    """
+    from vitac.runtime.assets import ASSETS_DIR
     from vitac.runtime.control import build_controller_from_config
 
-    return build_controller_from_config(config.model_dump(mode="python"))
+    doc = config.model_dump(mode="python")
+    bundled = ASSETS_DIR / "sim_policy.onnx"
+    if config.backend == "sim" and config.policy == "onnx" and config.model is None:
+        if bundled.is_file():
+            doc["model"] = bundled
+            log.info("policy: the bundled simulator policy %s", bundled)
+        else:
+            log.warning("no model given and no bundled policy shipped: start will be refused "
+                        "(use --model, --policy expert, or `make sim-model`)")
+    return build_controller_from_config(doc)
 
 
 class _Server(uvicorn.Server):

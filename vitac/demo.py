@@ -95,9 +95,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(log_path.read_text()[-3000:], file=sys.stderr)
                 return 1
             time.sleep(0.2)
-        _, model = api.call("GET", "/v1/model")
-        print(f"[demo] daemon up at {api.base} (version {health['version']}, policy: {policy}"
-              f"{', model ' + str(model.get('name', model.get('code_version', ''))) if isinstance(model, dict) and 'detail' not in model else ''})")
+        code, model = api.call("GET", "/v1/model")
+        if code == 200:
+            cams = ", ".join(f"{n} {c.get('width')}x{c.get('height')}" for n, c in model.get("cameras", {}).items())
+            about = (f"model: {model.get('state_space')} space, chunk {model.get('chunk_size')} at "
+                     f"{model.get('fps')} Hz, cameras {cams}, data {str(model.get('dataset_fingerprint'))[:19]}")
+        else:
+            about = "scripted expert (no model)"
+        print(f"[demo] daemon up at {api.base} (vitac {health['version']}); policy: {about}")
         code, started = api.call("POST", "/v1/tracing/start",
                                  {"object_label": args.object, "max_duration_s": args.max_duration})
         if code != 202:
