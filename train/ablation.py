@@ -363,7 +363,14 @@ def run(args: argparse.Namespace) -> int:
         for step in plan.steps:
             print(step.shell())
         return 0
-    times = run_plan(plan, force=args.force, log=lambda m: print(m, file=sys.stderr, flush=True))
+    previous = plan.out / "results.json"
+    times: dict[str, float] = {}
+    if previous.is_file() and not args.force:  # a resumed run keeps the wall times of the steps it skips
+        try:
+            times.update(json.loads(previous.read_text()).get("times_s", {}))
+        except ValueError:
+            pass
+    times.update(run_plan(plan, force=args.force, log=lambda m: print(m, file=sys.stderr, flush=True)))
     results = {v: json.loads(plan.eval_json(v).read_text()) for v in plan.variants}
     commands = {v: [s.shell() for s in plan.steps if s.name in ("collect", f"train:{v}", f"export:{v}", f"eval:{v}")]
                 for v in plan.variants}
