@@ -92,6 +92,11 @@ class ControllerConfig(ConfigModel):
         manipulability_lambda_w: warning below ``lambda_w * w_max`` (paper IV-B).
         manipulability_floor_ratio: fault below ``ratio * w_max``.
         record: write every run as an episode file.
+        record_tactile_codec: tactile codec of the recordings: ``jpeg`` (quality 95; measured
+            in docs/episode-compression.md: <= 0.6 px contact shift, no detection gained or
+            lost, ~6x smaller and ~30x cheaper to encode than PNG, which would take most of a
+            core at 30 Hz and 480 px) or ``png`` (bit-exact sensor frames). The untouched-gel
+            reference frame is always stored losslessly.
         sim_inference_latency_s: in simulated-clock mode, the modelled inference latency
             [s]; None = the measured wall time of each inference.
         servo_cpus: real time, Linux: CPUs the servo and step threads are pinned to (None = any).
@@ -132,6 +137,7 @@ class ControllerConfig(ConfigModel):
     manipulability_lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
     manipulability_floor_ratio: float = Field(0.05, ge=0.0, lt=1.0)
     record: bool = True
+    record_tactile_codec: Literal["jpeg", "png"] = "jpeg"
     sim_inference_latency_s: float | None = Field(None, ge=0.0)
     servo_cpus: list[int] | None = None
     inference_cpus: list[int] | None = None

@@ -200,7 +200,9 @@ class TracingController:
         meta = EpisodeMeta(fps=float(self.config.policy_rate_hz or self.policy.fps), sim=self.plant.sim,
                            object=label, object_kind=self.plant.object_kind, robot="yumi",
                            state_space=self.policy.state_space, notes=f"vitac trace seed={seed}", extra=extra)
-        return EpisodeWriter(self.episodes_dir / f"{episode_id}.hdf5", meta, flush_every=30,
+        tactile = ({"codec": "jpeg", "jpeg_quality": 95} if self.config.record_tactile_codec == "jpeg"
+                   else {"codec": "png"})
+        return EpisodeWriter(self.episodes_dir / f"{episode_id}.hdf5", meta, flush_every=30, tactile=tactile,
                              encode_workers=1 if self.realtime else 0)
 
     def stop(self) -> None:
