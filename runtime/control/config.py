@@ -7,7 +7,7 @@ Defaults and how they were chosen:
 
 - ``completion_threshold = 0.985`` for ``completion_steps = 3`` consecutive policy steps.
   The completion label is normalised to the demonstration's *own* end, ``I = ||p_t - p_0||
-  / ||p_T - p_0||`` (paper eq. 9), and a demonstration ends where the teleoperator stopped,
+  / ||p_T - p_0||`` (paper eq. 8), and a demonstration ends where the teleoperator stopped,
   inside the final 5 % that counts as success (section IV-D); the simulator's expert stops
   with 1.2-3.5 % of the length left. ``Î = θ`` therefore means about ``θ * 0.965..0.988``
   of the length: θ = 0.95 would stop every trace short (early stopping), θ >= 0.95 / 0.965

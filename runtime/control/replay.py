@@ -4,7 +4,7 @@ The check that catches preprocessing skew before a robot moves: for every ``ever
 frame ``t`` the recorded state ``qpos[t]`` and the recorded ``top``/``tactile`` images, put
 through the model's own preprocessing, are fed to the policy; its chunk ``â_{t:t+k}`` is
 compared with the recorded actions ``a_{t:t+k}`` and its completion ``Î_{t:t+k}`` with the
-episode's completion labels (paper eq. 9), where they exist. For an episode recorded by
+episode's completion labels (paper eq. 8), where they exist. For an episode recorded by
 the controller with this same model, the recorded predictions are reproduced too: any
 difference there is skew between the run and the replay (a preprocessing or model change).
 
