@@ -93,6 +93,8 @@ class ActionToJoints:
         self._prev_q: np.ndarray | None = None
         self._hold_q: np.ndarray | None = None
         self._hold_pose: np.ndarray | None = None
+        #: policy steps whose TCP targets the separation guard pushed apart.
+        self.separation_clamps = 0
 
     def reset(self, q_measured: np.ndarray, gripper: np.ndarray) -> None:
         """Start of a run: the previous command is the measured state (the holding arm holds it)."""
@@ -143,7 +145,39 @@ class ActionToJoints:
                                 self.config.max_tcp_angular_speed)
             out[sl] = r.pose
             speed, clamped = max(speed, r.speed), clamped or r.clamped
+        self._keep_separation(out, previous)
         return out, speed, clamped
+
+    def _keep_separation(self, pose: np.ndarray, previous: np.ndarray) -> None:
+        """Self-collision guard: push TCP targets closer than ``min_tcp_separation`` apart.
+
+        The targets move along the line between the two TCPs (each by half the shortfall, or
+        the free arm by all of it when the other is held) so that
+        ``||p_right - p_left|| = d_min``; orientations are kept. Modifies ``pose`` in place.
+        """
+        d_min = self.config.min_tcp_separation
+        if d_min is None:
+            return
+        d = pose[7:10] - pose[0:3]
+        n = float(np.linalg.norm(d))
+        if n >= d_min:
+            return
+        if n < 1e-9:  # coincident targets: separate along the previous command's direction
+            d = previous[7:10] - previous[0:3]
+            n = float(np.linalg.norm(d))
+            if n < 1e-9:
+                d, n = np.array([0.0, -1.0, 0.0]), 1.0
+            u = d / n
+            n = 0.0
+        else:
+            u = d / n
+        short = d_min - n
+        share = {"left": 0.5, "right": 0.5}
+        if self.config.hold_arm is not None:
+            share = {arm: (0.0 if arm == self.config.hold_arm else 1.0) for arm in ARMS}
+        pose[0:3] -= u * short * share["left"]
+        pose[7:10] += u * short * share["right"]
+        self.separation_clamps += 1
 
     def _feed_forward(self, q: np.ndarray, pose: np.ndarray, next_pose: np.ndarray | None) -> np.ndarray:
         dq = np.zeros(14)

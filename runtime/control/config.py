@@ -80,6 +80,10 @@ class ControllerConfig(ConfigModel):
         velocity_scale: fraction of the description's joint velocity limits Ruckig may use.
         max_joint_acceleration: Ruckig acceleration limit per joint [rad/s^2].
         max_joint_jerk: Ruckig jerk limit per joint [rad/s^3].
+        min_tcp_separation: self-collision guard: TCP targets closer than this are pushed
+            apart along the line between them [m]; None = off. YuMi's gripper bodies touch at
+            about 45 mm between TCPs (the simulator's collision distance), so 0.05 m leaves
+            5 mm; the tracing start pinches the object ~60 mm from the holding gripper.
         workspace_min: lower corner of the allowed TCP box in the robot base frame [m].
         workspace_max: upper corner of the allowed TCP box [m].
         contact_lost_frames: consecutive tactile frames without contact that fault.
@@ -125,6 +129,7 @@ class ControllerConfig(ConfigModel):
     velocity_scale: float = Field(0.6, gt=0.0, le=1.0)
     max_joint_acceleration: float = Field(8.0, gt=0.0)
     max_joint_jerk: float = Field(80.0, gt=0.0)
+    min_tcp_separation: float | None = Field(0.05, gt=0.0)
     workspace_min: tuple[float, float, float] = (0.05, -0.6, 0.0)
     workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.7)
     contact_lost_frames: int = Field(10, ge=1)

@@ -97,3 +97,20 @@ def test_config_refuses_an_empty_workspace_and_a_floor_above_the_alert():
         build_config(ControllerConfig, {"manipulability_floor_ratio": 0.3})
     with pytest.raises(ConfigError, match="servo_rate_hz"):
         build_config(ControllerConfig, {"servo_rate_hz": -1})
+
+
+def test_separation_guard_keeps_the_tcps_apart(kin):
+    """Targets that would bring the TCPs within min_tcp_separation stop at that distance."""
+    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation=0.05)
+    a = _action(kin, q0)
+    a[7:10] = a[0:3] + np.array([0.0, -0.02, 0.0])  # 20 mm from the holding TCP
+    for _ in range(20):  # the speed clamp approaches it 13 mm per step
+        t = m.map(a)
+        gap = np.linalg.norm(t.ee_pose[7:10] - t.ee_pose[0:3])
+        assert gap >= 0.05 - 1e-9
+    np.testing.assert_allclose(gap, 0.05, atol=1e-6)
+    assert m.separation_clamps > 0
+    off, _ = _mapper(kin, hold_arm="left", min_tcp_separation=None)
+    for _ in range(20):
+        t = off.map(a)
+    assert np.linalg.norm(t.ee_pose[7:10] - t.ee_pose[0:3]) < 0.03
