@@ -51,7 +51,7 @@ SIM_RUN ?= runs/sim-small
 SIM_MODEL := runtime/assets/sim_policy.onnx
 sim-model: $(VENV)/.installed
 	$(VENV)/bin/vitac sim collect --out $(SIM_DATA) --episodes 25 --image-size 96 --seed 100 --workers 2 --overwrite
-	$(VENV)/bin/vitac train --data $(SIM_DATA) --config small --out $(SIM_RUN) --plot
+	$(VENV)/bin/vitac train --data $(SIM_DATA) --config small --epochs 400 --out $(SIM_RUN) --plot
 	$(VENV)/bin/vitac export $(SIM_RUN) --out $(SIM_MODEL) --data $(SIM_DATA)
 	$(VENV)/bin/vitac model info $(SIM_MODEL) --json > runtime/assets/sim_policy.json
 	$(VENV)/bin/vitac eval --model $(SIM_MODEL) --objects all --trials 50 --seed 0 --workers 2 \
