@@ -32,7 +32,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
@@ -44,23 +43,7 @@ from vitac.runtime.policy_base import Policy, PolicyOutput
 
 __all__ = ["run", "SwayPolicy", "cached_random_model"]
 
-_EXPORT_SNIPPET = textwrap.dedent('''
-    import sys, numpy as np, torch
-    from vitac.export.pipeline import ExportOptions, build_export, write_model
-    from vitac.train.configuration import preset
-    from vitac.train.model import ViTacACT
-    from vitac.train.normalisation import NormalisationStats
-    torch.manual_seed(0)
-    cfg = preset(sys.argv[1])
-    model = ViTacACT(cfg.policy).eval()
-    rng = np.random.default_rng(0)
-    states = [0.3 + 0.05 * rng.standard_normal((64, 16))]
-    stats = NormalisationStats.from_arrays(states, states)
-    extra = {"preprocessing": {c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
-             "train_config": cfg.model_dump(mode="json"), "dataset_fingerprint": None}
-    art = build_export(model, cfg.policy, stats, extra, ExportOptions(verify=False, quiet=True))
-    write_model(art.model, sys.argv[2])
-''')
+
 
 
 def _log(text: str) -> None:
@@ -81,8 +64,9 @@ def cached_random_model(config: str) -> Path:
     _log(f"exporting a random-weight {config} model to {path} (once)")
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp) / path.name
-        proc = subprocess.run([sys.executable, "-c", _EXPORT_SNIPPET, config, str(tmp_path)], capture_output=True,
-                              text=True, timeout=1800)
+        # a separate process: the runtime never imports the training/export code itself
+        proc = subprocess.run([sys.executable, "-m", "vitac.export.bench_model", config, str(tmp_path)],
+                              capture_output=True, text=True, timeout=1800)
         if proc.returncode != 0 or not tmp_path.is_file():
             raise ModelError(f"could not export a {config} model for the bench (is the [train] extra installed?); "
                              f"pass --model FILE instead. {proc.stderr[-800:]}")
