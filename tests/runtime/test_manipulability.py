@@ -8,6 +8,8 @@ import pytest
 from vitac.runtime.config import build_config
 from vitac.runtime.errors import ConfigError, InputError
 from vitac.runtime.kinematics import YumiKinematics
+
+from test_kinematics import fd_jacobian  # the one finite-difference Jacobian of the tests
 from vitac.runtime.manipulability import (
     ManipulabilityConfig,
     ManipulabilityMonitor,
@@ -23,15 +25,7 @@ def kin() -> YumiKinematics:
 
 def numpy_manipulability(kin: YumiKinematics, q: np.ndarray, arm: str, h: float = 1e-6) -> float:
     """sqrt(det(J J^T)) with J by central differences of forward(), numpy only."""
-    sl = kin.arm_slice(arm)
-    j = np.zeros((6, 7))
-    for k in range(7):
-        dq = np.zeros(14)
-        dq[sl.start + k] = h
-        tp, tm = kin.forward(q + dq)[arm], kin.forward(q - dq)[arm]
-        j[:3, k] = (tp[:3, 3] - tm[:3, 3]) / (2 * h)
-        w = tp[:3, :3] @ tm[:3, :3].T
-        j[3:, k] = np.array([w[2, 1] - w[1, 2], w[0, 2] - w[2, 0], w[1, 0] - w[0, 1]]) / (4 * h)
+    j = fd_jacobian(kin, q, arm, h)
     return float(np.sqrt(max(np.linalg.det(j @ j.T), 0.0)))
 
 
