@@ -160,15 +160,29 @@ class AugmentConfig(ConfigModel):
     (contact, centre weight, completion) are computed from the un-jittered frames, so
     jitter never corrupts a label.
 
+    Beyond the paper, ``channel_permutation`` swaps the RGB channels of a sample (one of the
+    five non-identity orders, uniformly) with that probability. It is off in the ``paper``
+    preset and on (0.5) in ``small``: in the simulator the seen objects are white, red, blue
+    and yellow and the unseen ones green and pink, and a policy trained on four colours reads
+    a green rope as "no object" and falls back on the mean traced length for its completion
+    (measured: predicted completion 7-8 % behind the truth at the rope's end, 0 % success).
+    Permuting channels keeps shape, width and contrast and makes colour uninformative. It is
+    applied to the top camera only: the tactile image's colours come from the sensor's LEDs,
+    not from the object.
+
     Attributes:
         brightness, contrast, gamma: jitter half-widths (0 = off).
         cameras: which cameras are jittered.
+        channel_permutation: probability of permuting a sample's RGB channels (0 = off).
+        permute_cameras: which cameras get channel permutation.
     """
 
     brightness: float = Field(0.2, ge=0.0, lt=1.0)
     contrast: float = Field(0.2, ge=0.0, lt=1.0)
     gamma: float = Field(0.2, ge=0.0, lt=1.0)
     cameras: tuple[Literal["top", "tactile"], ...] = CAMERAS
+    channel_permutation: float = Field(0.0, ge=0.0, le=1.0)
+    permute_cameras: tuple[Literal["top", "tactile"], ...] = ("top",)
 
 
 class DataConfig(ConfigModel):
@@ -265,7 +279,8 @@ def _small() -> dict[str, Any]:
                    "backbone_norm": "batch"},
         "optim": {"lr": 3e-4, "lr_backbone": 3e-4, "weight_decay": 1e-4, "grad_clip_norm": 10.0,
                   "warmup_steps": 100, "schedule": "cosine"},
-        "data": {"samples_per_episode": 4, "val_fraction": 0.1, "cache_images": True},
+        "data": {"samples_per_episode": 4, "val_fraction": 0.1, "cache_images": True,
+                 "augment": {"channel_permutation": 0.5}},
         "epochs": 200,
         "batch_size": 16,
     }

@@ -104,7 +104,9 @@ def compute_loss(net: torch.nn.Module, batch: dict[str, torch.Tensor], config: T
     images = {}
     for cam in ("top", "tactile"):
         jitter = augment if (augment is not None and cam in augment.cameras) else None
-        images[cam] = prepare_images(batch[cam], device, jitter, config.channels_last) \
+        permute = augment.channel_permutation if (augment is not None and cam in augment.permute_cameras) else 0.0
+        images[cam] = prepare_images(batch[cam], device, jitter, config.channels_last,
+                                     channel_permutation=permute) \
             if cam in config.policy.cameras else batch[cam].to(device)
     state = batch["state"].to(device)
     actions = batch["actions"].to(device)

@@ -13,12 +13,14 @@ ONNX run on the real preprocessed frames, but the actions executed are a slow sc
 of the sliding gripper (hold + 1 cm sinusoid), so a random-weight model cannot end the 30 s
 with a safety stop; deadline faults are off (the misses are counted, not acted on).
 
-Figures, per mode (``async``, then ``sync`` = what a synchronous ACT client does: the loop
-stalls for one inference at every chunk boundary):
+Figures, per mode: ``async_process`` (the servo loop in its own process,
+:mod:`vitac.runtime.control.servo_process`: the robot's setting), ``async_thread`` (the
+servo loop as a thread of the controller's process), and ``sync`` (what a synchronous ACT
+client does: the loop stalls for one inference at every chunk boundary):
 
 - ``*_servo_period``: time between successive commands [ms] (p50, p99, max);
-- ``*_servo_period_deviation``: ``|period - 4 ms|`` [ms] (target p99 <= 1 ms for async);
-- ``*_max_gap`` and ``*_gaps_over_1.5_periods`` (count; target 0 for async);
+- ``*_servo_period_deviation``: ``|period - 4 ms|`` [ms] (target p99 <= 1 ms for async_process);
+- ``*_max_gap`` and ``*_gaps_over_1.5_periods`` (count; target 0 for async_process);
 - ``*_e2e_latency``: frame capture to the first servo command that used its chunk [ms], on the
   wall clock;
 - ``*_inference``: onnxruntime time per chunk [ms].
@@ -119,10 +121,18 @@ class SwayPolicy(Policy):
         return (now - self._t0) * self.fps
 
 
+#: bench mode -> controller settings
+MODES: dict[str, dict] = {
+    "async_process": {"inference_mode": "async", "servo_process": True},
+    "async_thread": {"inference_mode": "async", "servo_process": False},
+    "sync": {"inference_mode": "sync"},
+}
+
+
 def _mode(model_policy: Policy, mode: str, seconds: float, tmp: Path) -> dict:
     from vitac.runtime.control import TraceParams, build_sim_controller
 
-    cfg = {"inference_mode": mode, "deadline_fault": False, "contact_lost_frames": 10 ** 6,
+    cfg = {**MODES[mode], "deadline_fault": False, "contact_lost_frames": 10 ** 6,
            "max_duration_s": seconds, "manipulability_floor_ratio": 0.0, "record": True}
     cores = os.cpu_count() or 1
     if cores >= 2:  # the loop on core 0, the model on the last core
@@ -155,11 +165,11 @@ def run(options: BenchOptions) -> BenchReport:
     report = BenchReport("control", config={
         "model": str(model), "model_config": config if not options.model else "given", "seconds_per_mode": seconds,
         "servo_rate_hz": 250.0, "policy_rate_hz": policy.fps, "chunk_size": policy.chunk_size,
-        "onnx_intra_op_threads": 1, "pinning": "loop threads on CPU 0, inference on the last CPU (Linux)",
+        "onnx_intra_op_threads": 1, "pinning": "servo loop (process or thread) on CPU 0, inference on the last CPU (Linux); SCHED_FIFO 50 for the servo process where permitted",
         "loadavg_start": [round(x, 2) for x in load0],
         "actions": "scripted sway (timing bench: the model's outputs are computed and discarded)"})
     with tempfile.TemporaryDirectory(prefix="vitac-bench-control-") as tmp:
-        results = {mode: _mode(policy, mode, seconds, Path(tmp)) for mode in ("async", "sync")}
+        results = {mode: _mode(policy, mode, seconds, Path(tmp)) for mode in MODES}
     report.config["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     period = 4.0
     for mode, r in results.items():
@@ -175,7 +185,9 @@ def run(options: BenchOptions) -> BenchReport:
             report.results.append(summarise(f"{mode}_inference", r["inference_ms"], "ms"))
         s = r["summary"]
         report.results.append(figure(f"{mode}_starved_steps", s.timing.get("starved_steps", 0), "count"))
-    a, s_ = results["async"]["periods_ms"], results["sync"]["periods_ms"]
+    a, s_ = results["async_process"]["periods_ms"], results["sync"]["periods_ms"]
     report.baselines.append(figure("sync_max_gap", float(s_.max()), "ms", source="measured in this run"))
+    report.baselines.append(figure("async_thread_max_gap", float(results["async_thread"]["periods_ms"].max()), "ms",
+                                   source="measured in this run"))
     report.results.append(figure("sync_over_async_max_gap", float(s_.max()) / max(float(a.max()), 1e-9), "x"))
     return report

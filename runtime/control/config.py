@@ -103,7 +103,17 @@ class ControllerConfig(ConfigModel):
             reference frame is always stored losslessly.
         sim_inference_latency_s: in simulated-clock mode, the modelled inference latency
             [s]; None = the measured wall time of each inference.
-        servo_cpus: real time, Linux: CPUs the servo and step threads are pinned to (None = any).
+        servo_process: real time, async: run the 250 Hz servo loop (Ruckig and the command
+            stream) in its own process (:mod:`vitac.runtime.control.servo_process`) instead
+            of a thread that shares the interpreter lock with recording, encoding and
+            inference marshalling; the controller's plant thread forwards its rows to the
+            robot. Recommended on the robot (``deploy/robot.example.yaml``).
+        servo_priority: ``SCHED_FIFO`` priority of the servo process (1-99; None = normal
+            scheduling). Needs ``CAP_SYS_NICE``; without it the process runs at normal
+            priority and the controller logs a warning.
+        servo_cpus: real time, Linux: CPUs the servo loop (thread or process) and the step
+            thread are pinned to (None = any). With ``servo_process`` the step thread is not
+            pinned, so the servo CPU is the servo process's alone.
         inference_cpus: real time, Linux: CPUs the inference thread is pinned to (None = any);
             with onnxruntime's ``intra_op_threads = 1`` the model then runs on "the other core".
     """
@@ -144,6 +154,8 @@ class ControllerConfig(ConfigModel):
     record: bool = True
     record_tactile_codec: Literal["jpeg", "png"] = "jpeg"
     sim_inference_latency_s: float | None = Field(None, ge=0.0)
+    servo_process: bool = False
+    servo_priority: int | None = Field(50, ge=1, le=99)
     servo_cpus: list[int] | None = None
     inference_cpus: list[int] | None = None
 

@@ -155,11 +155,27 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
     if set(cams) != {"top", "tactile"}:
         raise ConfigError("robot.cameras", sorted(cams), "expected 'top' and 'tactile' entries {source, width, height, fps}")
     kin = YumiKinematics()
-    robot = EgmRobot(build_config(EgmConfig, robot_doc), kin.lower, kin.upper)
+    egm = build_config(EgmConfig, robot_doc)
+    cfg = _controller_config(controller_cfg, expert=False)
+    servo = None
+    if cfg.servo_process and cfg.inference_mode == "async":
+        # the servo process owns the EGM sockets; the plant reads its feedback (ServoRobot)
+        from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
+        from vitac.runtime.control.tracing_run import streamer_limits
+
+        if cfg.gripper_mode != "hold":
+            raise ConfigError("controller.gripper_mode", cfg.gripper_mode,
+                              "'hold' with controller.servo_process (no RWS calls in the servo loop)")
+        servo = ServoProcess(**streamer_limits(kin, cfg), cpus=cfg.servo_cpus, priority=cfg.servo_priority,
+                             robot={"kind": "egm", "config": egm.model_dump(mode="json"), "lower": kin.lower,
+                                    "upper": kin.upper},
+                             start_timeout_s=egm.connect_timeout_s + 20.0)
+        robot = ServoRobot(servo, gripper=egm.gripper_assumed, feedback_timeout_s=egm.feedback_timeout_s)
+    else:
+        robot = EgmRobot(egm, kin.lower, kin.upper)
     cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),
                                   fps=c.get("fps")) for name, c in cams.items()}
     plant = HardwarePlant(robot, cameras, object_name=obj, object_kind=kind)
     model = doc.get("model")
     pol = load_policy(model) if model else None
-    return TracingController(plant, pol, kin, _controller_config(controller_cfg, expert=False),
-                             episodes_dir=episodes_dir, realtime=True)
+    return TracingController(plant, pol, kin, cfg, episodes_dir=episodes_dir, realtime=True, servo=servo)

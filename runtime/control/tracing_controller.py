@@ -70,11 +70,15 @@ class TracingController:
         seed: seed of the first simulated scene (each start uses the next one).
         extractor: contact extractor for the contact check (None = the default one).
         manipulability: a ManipulabilityMonitor (None = built from the kinematics).
+        servo: a started :class:`~vitac.runtime.control.servo_process.ServoProcess` to stream
+            from (one that owns the robot link, built with the plant's
+            :class:`~vitac.runtime.control.servo_process.ServoRobot`); None = the controller
+            starts one itself when ``servo_process`` is set.
     """
 
     def __init__(self, plant: Plant, policy: Policy | None, kinematics, config: ControllerConfig | None = None,
                  episodes_dir: str | Path = "episodes", realtime: bool = True, seed: int = 0,
-                 extractor=None, manipulability=None):
+                 extractor=None, manipulability=None, servo=None):
         self.config = config if config is not None else ControllerConfig()
         if not realtime and not plant.sim:
             raise ConfigError("realtime", realtime, "the simulated clock needs the simulator plant")
@@ -103,6 +107,13 @@ class TracingController:
         self._done.set()
         self.last_summary: RunSummary | None = None
         self._executor = None
+        self._servo = servo
+        if servo is not None and not (realtime and self.config.servo_process and self.config.inference_mode == "async"):
+            raise ConfigError("controller.servo_process", self.config.servo_process,
+                              "true with inference_mode 'async' in real time when a servo process is given")
+        if servo is not None and servo.owns_robot and self.config.gripper_mode != "hold":
+            raise ConfigError("controller.gripper_mode", self.config.gripper_mode,
+                              "'hold' when the servo process owns the robot link (no RWS calls in the servo loop)")
         self._closed = False
         self._old_switch: float | None = None
 
@@ -125,6 +136,31 @@ class TracingController:
                 self._executor.close()
             self._executor = ThreadedExecutor(self.policy, clock=self.plant.now, cpus=self.config.inference_cpus)
         return self._executor
+
+    @property
+    def uses_servo_process(self) -> bool:
+        """Whether runs stream from the servo process (real time, async, ``servo_process``)."""
+        return self.realtime and self.config.inference_mode == "async" and self.config.servo_process
+
+    def _servo_for_run(self):
+        """The servo process, started on the first run and kept for the next ones (None if unused)."""
+        if not self.uses_servo_process:
+            return None
+        if self._servo is not None and self._servo.owns_robot:
+            if not self._servo.alive:
+                raise StartRefused("the servo process that owned the robot link has died; restart the daemon",
+                                   self._state)
+            return self._servo
+        if self._servo is None or not self._servo.alive:
+            from vitac.runtime.control.servo_process import ServoProcess
+            from vitac.runtime.control.tracing_run import streamer_limits
+
+            self._servo = ServoProcess(**streamer_limits(self.kin, self.config), cpus=self.config.servo_cpus,
+                                       priority=self.config.servo_priority)
+            if self.config.servo_priority and not self._servo.info.get("sched_fifo"):
+                log.warning("servo process runs at normal priority: SCHED_FIFO %d refused (grant CAP_SYS_NICE)",
+                            self.config.servo_priority)
+        return self._servo
 
     def _episode_id(self, label: str) -> str:
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S")
@@ -169,6 +205,7 @@ class TracingController:
             if self.extractor.extract(tactile.image) is None:
                 raise StartRefused("no tactile contact: the sliding gripper does not feel the object", self._state)
             label = params.object_label or self.plant.object_name
+            servo = self._servo_for_run()  # before the episode file: a refusal leaves nothing behind
             self._runs_started += 1
             episode_id = self._episode_id(label)
             writer = self._writer(episode_id, label, params, seed) if self.config.record else None
@@ -176,7 +213,7 @@ class TracingController:
                              config=self.config, params=params, executor=self._executor_for_run(),
                              extractor=self.extractor, preprocessing=self._preprocessing(),
                              manipulability=self.manipulability, bus=self.bus, writer=writer,
-                             lockstep=not self.realtime)
+                             lockstep=not self.realtime, servo=servo)
             self._run = run
             self._done.clear()
             self._state = ControllerState.RUNNING
@@ -301,6 +338,9 @@ class TracingController:
         if self._executor is not None:
             self._executor.close()
             self._executor = None
+        if self._servo is not None:
+            self._servo.close()
+            self._servo = None
         self.bus.close()
         self.plant.close()
 
@@ -313,7 +353,9 @@ class TracingController:
             targets = [("vitac-sync-loop", self._loop_single, (run, True))]
         else:
             run.servo_started = threading.Event()
-            targets = [("vitac-servo", self._loop_servo, (run,)), ("vitac-steps", self._loop_steps, (run,))]
+            servo = (("vitac-plant", self._loop_plant, (run,)) if run.remote
+                     else ("vitac-servo", self._loop_servo, (run,)))
+            targets = [servo, ("vitac-steps", self._loop_steps, (run,))]
         if self.realtime:
             self._old_switch = sys.getswitchinterval()
             sys.setswitchinterval(_SWITCH_INTERVAL_S)
@@ -392,9 +434,38 @@ class TracingController:
                     t.join(timeout=30.0)
             self._finish(run)
 
+    def _loop_plant(self, run: TracingRun) -> None:
+        """Servo-process mode: forward the child's command rows to the robot every ~2 ms."""
+        try:
+            if not self._begin(run):
+                return
+            run.servo_started.set()
+            while not run.done:
+                self._check_stop_request(run)
+                rows = run.streamer.read_new()
+                if rows:
+                    with run.lock:
+                        run.servo_rows(rows)
+                elif not run.streamer.alive:
+                    run.trip(Fault(FaultKind.LINK_LOST, "the servo process died"))
+                    run.phase = "done"
+                    break
+                time.sleep(0.002)
+        except Exception as exc:
+            log.exception("plant thread crashed")
+            run.trip(Fault(FaultKind.INTERNAL, f"plant thread crashed: {type(exc).__name__}: {exc}"))
+            run.phase = "done"
+        finally:
+            run.servo_started.set()
+            for t in self._threads:
+                if t is not threading.current_thread():
+                    t.join(timeout=30.0)
+            self._finish(run)
+
     def _loop_steps(self, run: TracingRun) -> None:
         """Real-time step thread: a policy step whenever one is due on the plant clock."""
-        pin_thread(self.config.servo_cpus)
+        if not run.remote:  # with the servo process the servo CPU is the child's alone
+            pin_thread(self.config.servo_cpus)
         run.servo_started.wait(30.0)
         try:
             while not run.done:

@@ -41,12 +41,12 @@ from vitac.runtime.control.plant import Plant
 from vitac.runtime.control.safety import DeadlineMonitor, SafetyMonitor
 from vitac.runtime.control.states import ControllerFault, ControllerState, Fault, FaultKind
 from vitac.runtime.control.streaming import JointStreamer
-from vitac.runtime.errors import VitacError
+from vitac.runtime.errors import ControllerError, VitacError
 from vitac.runtime.policy_base import Policy
 from vitac.runtime.spaces import cartesian_vector, joint_vector
 from vitac.runtime.transforms import canonical_quaternion
 
-__all__ = ["TracingRun", "RunSummary"]
+__all__ = ["TracingRun", "RunSummary", "build_streamer", "streamer_limits"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,21 @@ log = logging.getLogger(__name__)
 REST_VELOCITY = 0.01
 #: ... or this long after the command came to rest [s] (a robot that reports noisy velocities).
 SETTLE_TIMEOUT_S = 1.0
+
+
+def streamer_limits(kinematics, config: ControllerConfig) -> dict[str, Any]:
+    """The streamer's limits: the robot description's joint speeds scaled by
+    ``velocity_scale``, the config's acceleration and jerk, and the joint limits less
+    ``joint_limit_margin``."""
+    margin = config.joint_limit_margin
+    return {"period": config.servo_period, "max_velocity": kinematics.velocity_limit * config.velocity_scale,
+            "max_acceleration": config.max_joint_acceleration, "max_jerk": config.max_joint_jerk,
+            "lower": kinematics.lower + margin, "upper": kinematics.upper - margin}
+
+
+def build_streamer(kinematics, config: ControllerConfig) -> JointStreamer:
+    """The in-process streamer of a run (lockstep, sync, or the servo thread)."""
+    return JointStreamer(**streamer_limits(kinematics, config))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,12 +127,15 @@ class TracingRun:
         bus: event fan-out.
         writer: an :class:`~vitac.runtime.episode.EpisodeWriter` or None.
         lockstep: simulated clock (True) or wall clock (False) for the deadline bookkeeping.
-        sim_latency_s: modelled inference latency in lockstep sync mode [s] (None = measured).
+        servo: a started :class:`~vitac.runtime.control.servo_process.ServoProcess` that
+            streams in its own process (real time; the controller's plant thread then feeds
+            its rows to :meth:`servo_rows`), or None: this run owns a
+            :class:`~vitac.runtime.control.streaming.JointStreamer` ticked by :meth:`servo_tick`.
     """
 
     def __init__(self, *, episode_id: str, plant: Plant, policy: Policy, kinematics, config: ControllerConfig,
                  params: TraceParams, executor: InferenceExecutor | None, extractor, preprocessing: dict,
-                 manipulability, bus: EventBus, writer, lockstep: bool):
+                 manipulability, bus: EventBus, writer, lockstep: bool, servo=None):
         self.episode_id, self.plant, self.policy, self.kin = episode_id, plant, policy, kinematics
         self.config, self.params, self.bus, self.writer, self.lockstep = config, params, bus, writer, lockstep
         self.extractor, self.preprocessing = extractor, preprocessing
@@ -127,10 +145,8 @@ class TracingRun:
         self.sync = config.inference_mode == "sync"
         self.threshold = params.completion_threshold or config.completion_threshold
         self.max_duration_s = params.max_duration_s or config.max_duration_s
-        margin = config.joint_limit_margin
-        self.streamer = JointStreamer(self.period, kinematics.velocity_limit * config.velocity_scale,
-                                      config.max_joint_acceleration, config.max_joint_jerk,
-                                      kinematics.lower + margin, kinematics.upper - margin)
+        self.remote = servo is not None
+        self.streamer = servo if servo is not None else build_streamer(kinematics, config)
         self.mapper = ActionToJoints(kinematics, policy.state_space, self.dt, config)
         self.runner = ChunkRunner(policy, None if self.sync else executor, self.fps, config.n_action_steps,
                                   config.temporal_ensembling, config.ensembling_coefficient,
@@ -173,6 +189,7 @@ class TracingRun:
         self.e2e_wall_samples: list[float] = []   # wall clock [s]
         self._frame_wall: dict[int, float] = {}
         self._e2e_wall_start: float | None = None
+        self._e2e_after_serial = -1   # servo process: the first row past this serial used the chunk
         self.inference_samples: list[float] = []
         self._policy_times: list[float] = []
         # sim outcome tracking
@@ -242,6 +259,8 @@ class TracingRun:
         state = self.plant.robot.read_state()
         self.safety.check_robot(state, 0.0)
         self.streamer.reset(np.asarray(state.joint_positions, float))
+        if self.remote:
+            self.streamer.resume()
         self.mapper.reset(state.joint_positions, state.gripper)
         self.safety.reset()
         if self.executor is not None and not self.sync:
@@ -374,6 +393,7 @@ class TracingRun:
             if sa.new_chunk and sa.step > 0:
                 self._e2e_frame_time = sa.chunk.frame_time
                 self._e2e_wall_start = self._frame_wall.get(sa.chunk.step)
+                self._e2e_after_serial = self.streamer.serial if self.remote else -1
                 self.event("chunk", f"chunk {sa.chunk.serial} from step {sa.chunk.step}, entered at index {sa.index}",
                            serial=sa.chunk.serial, step=sa.chunk.step, latency_ms=sa.chunk.latency_s * 1e3,
                            skipped=sa.skipped)
@@ -494,13 +514,40 @@ class TracingRun:
         """One servo period: stream, command, advance; ``tick_time`` is the deadline clock [s]."""
         try:
             sample = self.streamer.update()
-            self.plant.robot.command_joints(sample.position, sample.velocity)
         except VitacError as exc:
-            # No command reaches the robot: its own controller stops it (EGM's communication
-            # timeout); the run ends here with the fault recorded.
-            self.trip(Fault(FaultKind.LINK_LOST, f"cannot command the robot: {exc}", self.time_s))
-            self.phase = "done"
+            self._link_lost(exc)
             return
+        self._command(sample.position, sample.velocity, tick_time, self.streamer.at_rest)
+
+    def servo_rows(self, rows) -> None:
+        """Servo-process mode: command and bookkeep every row the child produced (oldest first).
+
+        The rows' timestamps are the child's command times, so the deadline bookkeeping and
+        the bench measure the child's stream, not this thread's.
+        """
+        for row in rows:
+            if self.phase == "done":
+                return
+            if not row.link_ok:
+                self._link_lost(ControllerError("the servo process lost the robot link"))
+                return
+            self._command(row.position, row.velocity, row.time,
+                          row.at_rest and row.serial == self.streamer.serial, row.serial)
+
+    def _link_lost(self, exc: Exception) -> None:
+        # No command reaches the robot: its own controller stops it (EGM's communication
+        # timeout); the run ends here with the fault recorded.
+        self.trip(Fault(FaultKind.LINK_LOST, f"cannot command the robot: {exc}", self.time_s))
+        self.phase = "done"
+
+    def _command(self, position: np.ndarray, velocity: np.ndarray, tick_time: float, at_rest: bool,
+                 serial: int | None = None) -> None:
+        if not (self.remote and self.streamer.owns_robot):  # else the servo process sent it
+            try:
+                self.plant.robot.command_joints(position, velocity)
+            except VitacError as exc:
+                self._link_lost(exc)
+                return
         self.plant.advance()
         self._ticks += 1
         if self._ticks % 125 == 0:
@@ -513,15 +560,16 @@ class TracingRun:
             self.deadlines.tick(tick_time, self.time_s, armed=armed)
         except ControllerFault as exc:
             self.trip(exc.fault)
-        if self._e2e_frame_time is not None:
+        if self._e2e_frame_time is not None and (serial is None or serial > self._e2e_after_serial):
             e2e = self.plant.now() - self._e2e_frame_time
             self.e2e_samples.append(e2e)
             self.telemetry["e2e_ms"] = e2e * 1e3
             self._e2e_frame_time = None
             if self._e2e_wall_start is not None:
-                self.e2e_wall_samples.append(time.perf_counter() - self._e2e_wall_start)
+                self.e2e_wall_samples.append((tick_time if serial is not None else time.perf_counter())
+                                             - self._e2e_wall_start)
                 self._e2e_wall_start = None
-        if self.phase == "stopping" and self.streamer.at_rest:
+        if self.phase == "stopping" and at_rest:
             self._settle_ticks += 1
             measured = np.abs(np.asarray(self.plant.robot.read_state().joint_velocities, float)).max()
             if measured < REST_VELOCITY or self._settle_ticks * self.period >= SETTLE_TIMEOUT_S:
@@ -597,6 +645,11 @@ class TracingRun:
         if self.summary is not None:
             return self.summary
         self._end_time_s = self.time_s
+        if self.remote:
+            try:
+                self.streamer.pause()
+            except VitacError as exc:
+                log.warning("episode %s: servo process: %s", self.episode_id, exc)
         outcome = None
         try:
             outcome = self.outcome()

@@ -34,3 +34,26 @@ def test_prepare_images_scales_normalises_and_is_channels_last():
         assert torch.allclose(x[:, c], torch.tensor((1 - IMAGENET_MEAN[c]) / IMAGENET_STD[c]))
     z = imagenet_normalise(torch.zeros(1, 3, 1, 1))
     assert torch.allclose(z.flatten(), -torch.tensor(IMAGENET_MEAN) / torch.tensor(IMAGENET_STD))
+
+
+def test_channel_permutation_reorders_channels_of_some_samples_only():
+    """p=1: every sample gets a non-identity order of the same three planes; p=0: unchanged."""
+    from vitac.train.augment import permute_channels
+    g = torch.Generator().manual_seed(1)
+    x = torch.stack([torch.full((4, 4), v) for v in (0.1, 0.5, 0.9)]).expand(64, 3, 4, 4).clone()
+    y = permute_channels(x, 1.0, generator=g)
+    assert torch.equal(torch.sort(y[:, :, 0, 0], dim=1).values, torch.sort(x[:, :, 0, 0], dim=1).values)
+    assert not (y[:, :, 0, 0] == x[:, :, 0, 0]).all(dim=1).any()
+    assert len({tuple(r.tolist()) for r in y[:, :, 0, 0]}) == 5
+    assert torch.equal(permute_channels(x, 0.0, generator=g), x)
+    half = permute_channels(x, 0.5, generator=g)
+    kept = (half[:, :, 0, 0] == x[:, :, 0, 0]).all(dim=1).sum().item()
+    assert 16 <= kept <= 48
+
+
+def test_small_preset_permutes_top_camera_only():
+    """The sim preset permutes colours of the top camera; the paper preset does not."""
+    from vitac.train.configuration import preset
+    small, paper = preset("small"), preset("paper")
+    assert small.data.augment.channel_permutation == 0.5 and small.data.augment.permute_cameras == ("top",)
+    assert paper.data.augment.channel_permutation == 0.0

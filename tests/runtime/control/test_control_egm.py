@@ -47,3 +47,76 @@ def test_controller_streams_to_egm_and_records_a_robot_episode(tmp_path):
         c.close()
     finally:
         fake.stop()
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_path):
+    """servo_process on EGM: the child binds the ports and sends every command; the parent sees the
+    feedback through ServoRobot; the run ends in a controlled stop with the robot episode recorded."""
+    from vitac.runtime.control import ControllerConfig
+    from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
+    from vitac.runtime.control.tracing_run import streamer_limits
+
+    env = SimEnvironment("cable", seed=0, config=SimConfig(top_size_px=(64, 64),
+                                                           pad=TactilePad(image_width_px=96, image_height_px=96)))
+    frames = {"top": [], "tactile": []}
+    for _ in range(8):
+        env.step_for(0.02)
+        for name in frames:
+            frames[name].append(env.cameras[name].read().image)
+    cameras = {n: ReplayCamera(np.stack(f), name=n, fps=30.0, loop=True, realtime=True) for n, f in frames.items()}
+    kin = env.kinematics
+    left, right = _free_udp_ports(2)
+    fake = FakeEgmController({"left": left, "right": right}, env.q_start).start()
+    cfg = ControllerConfig(servo_process=True, servo_priority=None, deadline_fault=False)
+    servo = ServoProcess(**streamer_limits(kin, cfg), priority=None,
+                         robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1",
+                                                                   ports={"left": left, "right": right}).model_dump(),
+                                "lower": kin.lower, "upper": kin.upper})
+    try:
+        robot = ServoRobot(servo)
+        state = robot.read_state()
+        assert state.connected
+        np.testing.assert_allclose(state.joint_positions, env.q_start, atol=1e-3)
+        plant = HardwarePlant(robot, cameras, object_name="cable")
+        c = TracingController(plant, HoldPolicy(drift=(0.0, -0.02, 0.0)), kin, cfg, episodes_dir=tmp_path,
+                              realtime=True, servo=servo)
+        s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=60)
+        assert s.state == ControllerState.STOPPED, s.fault
+        assert fake.received["left"] > 100 and fake.received["right"] > 100
+        moved = np.abs(fake.joints() - env.q_start)
+        assert moved[:7].max() < 1e-3 < moved[7:].max()
+        assert s.timing["servo_ticks"] > 100
+        ep = Episode.open(s.path)
+        assert not ep.meta.sim and len(ep) >= 10
+        c.close()
+        assert not servo.alive
+    finally:
+        servo.close()
+        fake.stop()
+
+
+def test_servo_process_reports_an_egm_link_that_never_comes_up():
+    """No fake controller: the child's connect fails and the parent raises with the robot's message."""
+    import pytest
+
+    from vitac.runtime.control.servo_process import ServoProcess
+    from vitac.runtime.errors import ControllerError
+
+    left, right = _free_udp_ports(2)
+    with pytest.raises(ControllerError, match="no EGM feedback"):
+        ServoProcess(0.004, np.ones(14), 8.0, 80.0, -np.ones(14), np.ones(14), priority=None,
+                     robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1", connect_timeout_s=0.3,
+                                                               ports={"left": left, "right": right}).model_dump(),
+                            "lower": -np.ones(14), "upper": np.ones(14)})

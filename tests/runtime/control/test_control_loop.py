@@ -240,3 +240,41 @@ def test_a_whole_sim_trace_runs_where_torch_cannot_be_imported(torch_free, tmp_p
     """)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "OUTCOME completed success" in proc.stdout
+
+
+def test_realtime_mode_with_the_servo_process_records_and_stops(tmp_path):
+    """servo_process: the child streams, the plant thread feeds the simulator; a controlled stop, an intact file."""
+    c = build_sim_controller("cable", policy="expert", episodes_dir=tmp_path, realtime=True, image_size=IMAGE,
+                             tactile_size=TACTILE, config={"deadline_fault": False, "servo_process": True,
+                                                           "servo_priority": None})
+    assert c.uses_servo_process
+    s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=60)
+    assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED)
+    assert Episode.open(s.path).outcome is not None and s.timing["servo_ticks"] > 100
+    assert 3.0 < s.timing["servo_period_p50_ms"] < 5.0
+    # the process is kept for the next run
+    pid = c._servo.info["pid"]
+    s2 = c.run_episode(TraceParams(max_duration_s=0.5), timeout=60)
+    assert s2.state in (ControllerState.STOPPED, ControllerState.COMPLETED) and c._servo.info["pid"] == pid
+    c.close()
+    assert c._servo is None
+
+
+def test_servo_process_death_is_a_link_fault(tmp_path):
+    """Killing the servo process mid-run ends the run in a LINK_LOST fault with the episode closed."""
+    import os
+    import signal
+    import threading
+
+    from vitac.runtime.control.states import FaultKind
+
+    c = build_sim_controller("cable", policy="expert", episodes_dir=tmp_path, realtime=True, image_size=IMAGE,
+                             tactile_size=TACTILE, config={"deadline_fault": False, "servo_process": True,
+                                                           "servo_priority": None})
+    c.start(TraceParams(max_duration_s=10.0))
+    threading.Timer(1.0, lambda: os.kill(c._servo.info["pid"], signal.SIGKILL)).start()
+    s = c.wait(timeout=30)
+    assert s.state == ControllerState.FAULT and s.fault.kind == FaultKind.LINK_LOST
+    assert "servo process" in s.fault.message
+    assert Episode.open(s.path).outcome["state"] == "fault"
+    c.close()

@@ -67,8 +67,9 @@ def test_replay_reproduces_the_runs_predictions_and_reports_errors(tmp_path, sma
     assert doc["reproduction"]["completion_abs"]["max"] < 0.05
 
 
-def test_bench_control_prints_one_json_document_with_both_modes(small_onnx, capsys):
-    """`vitac bench control --json` (1 s per mode): one JSON document with the async and sync figures."""
+def test_bench_control_prints_one_json_document_with_every_mode(small_onnx, capsys):
+    """`vitac bench control --json` (1 s per mode): one JSON document with the async (process and
+    thread) and sync figures."""
     import json
 
     from vitac.cli import main
@@ -76,7 +77,7 @@ def test_bench_control_prints_one_json_document_with_both_modes(small_onnx, caps
     assert main(["bench", "control", "--model", str(small_onnx), "--repeats", "1", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     names = {r["name"] for r in doc["results"]}
-    for mode in ("async", "sync"):
+    for mode in ("async_process", "async_thread", "sync"):
         for fig in ("servo_period", "servo_period_deviation", "max_gap", "gaps_over_1.5_periods"):
             assert f"{mode}_{fig}" in names
     assert doc["bench"] == "control" and doc["config"]["seconds_per_mode"] == 1.0
