@@ -35,3 +35,7 @@ controller:                        # vitac.runtime.control.ControllerConfig
   contact_lost_frames: 10
   stale_timeout_s: 0.2
   deadline_fault: true
+  servo_process: true              # the 250 Hz loop in its own process, owning the EGM sockets
+  servo_priority: 50               # SCHED_FIFO; deploy/vitac.service grants LimitRTPRIO=50
+  servo_cpus: [3]                  # a core of its own (Jetson Orin: 6-12 cores)
+  inference_cpus: [2]

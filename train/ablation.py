@@ -128,7 +128,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
                   config: str = "small", image_size: int | None = None, collect_size: int | None = None,
                   max_duration_s: float | None = None, workers: int = 1, device: str | None = None,
                   batch_size: int | None = None, exporter: str = "dynamo",
-                  extra_train: Sequence[str] = ()) -> AblationPlan:
+                  extra_train: Sequence[str] = (), collect_seed: int | None = None,
+                  length_jitter: float = 0.15) -> AblationPlan:
     """Build (not run) the ablation's commands.
 
     Args:
@@ -151,6 +152,9 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
             ablated camera in the graph, the TorchScript exporter prunes it (``w/o Vision``
             then fails verification).
         extra_train: further ``vitac train`` arguments (``--set KEY=VALUE`` ...).
+        collect_seed: base seed of the demonstrations (None = ``seed``; ``make sim-model``
+            collects with 100, so ``--collect-seed 100`` trains on the bundled policy's data).
+        length_jitter: ``vitac sim collect --length-jitter`` (0.15, as ``make sim-model``).
 
     Raises:
         InputError: unknown variants or config, non-positive counts.
@@ -171,7 +175,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
     render = int(collect_size) if collect_size is not None else net
     data = out / "data"
     steps = [Step("collect", ("sim", "collect", "--out", str(data), "--objects", objects, "--episodes",
-                              str(episodes), "--seed", str(seed), "--image-size", str(render), "--workers",
+                              str(episodes), "--seed", str(seed if collect_seed is None else collect_seed),
+                              "--image-size", str(render), "--length-jitter", f"{length_jitter:g}", "--workers",
                               str(workers), "--no-progress"), data / "collect.done")]
     for v in names:
         run_dir = out / "runs" / v
@@ -201,7 +206,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
     settings = {"variants": list(names), "objects": objects, "episodes": episodes, "epochs": epochs,
                 "trials": trials, "seed": seed, "config": config, "image_size": net, "collect_size": render,
                 "max_duration_s": max_duration_s, "workers": workers, "device": device, "batch_size": batch_size,
-                "exporter": exporter, "extra_train": list(extra_train)}
+                "exporter": exporter, "extra_train": list(extra_train),
+                "collect_seed": seed if collect_seed is None else collect_seed, "length_jitter": length_jitter}
     return AblationPlan(out, names, tuple(steps), settings)
 
 
@@ -347,6 +353,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="vitac export --exporter (default dynamo: it keeps an ablated camera's input)")
     parser.add_argument("--train-arg", action="append", default=[], metavar="ARG",
                         help="extra `vitac train` argument (repeatable), e.g. --train-arg=--set=optim.lr=1e-4")
+    parser.add_argument("--collect-seed", type=int, default=None,
+                        help="base seed of the demonstrations (default: --seed; make sim-model uses 100)")
+    parser.add_argument("--length-jitter", type=float, default=0.15,
+                        help="vitac sim collect --length-jitter (default 0.15, as make sim-model)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     parser.add_argument("--force", action="store_true", help="redo steps whose output exists")
 
@@ -358,7 +368,8 @@ def run(args: argparse.Namespace) -> int:
                          epochs=epochs, trials=args.trials, seed=args.seed, config=args.config,
                          image_size=args.image_size, collect_size=args.collect_size, max_duration_s=args.max_duration,
                          workers=args.workers, device=args.device, batch_size=args.batch_size,
-                         exporter=args.exporter, extra_train=args.train_arg)
+                         exporter=args.exporter, extra_train=args.train_arg, collect_seed=args.collect_seed,
+                         length_jitter=args.length_jitter)
     if args.dry_run:
         for step in plan.steps:
             print(step.shell())

@@ -25,6 +25,11 @@ client does: the loop stalls for one inference at every chunk boundary):
   wall clock;
 - ``*_inference``: onnxruntime time per chunk [ms].
 
+Baseline ``platform_floor_*``: the same figures for a bare 250 Hz ``SCHED_FIFO`` sleep loop
+in a fresh interpreter that does nothing else: what the OS (or VM) delivers at all. On a
+cloud VM it misses by milliseconds now and then (the hypervisor), so ``async_process`` can
+reach the floor but not zero; on a PREEMPT_RT kernel the floor is tens of microseconds.
+
 Figures measured on a loaded machine are not comparable with a quiet one: the report
 carries ``os.getloadavg()`` at the start and the end.
 """
@@ -121,6 +126,46 @@ class SwayPolicy(Policy):
         return (now - self._t0) * self.fps
 
 
+#: The platform's floor: a bare SCHED_FIFO sleep loop at 250 Hz in a fresh interpreter, pinned
+#: like the servo process, doing nothing else (prints one JSON line: the periods' figures).
+_FLOOR_CODE = r"""
+import gc, json, os, sys, time
+seconds, cpu = float(sys.argv[1]), int(sys.argv[2])
+gc.disable()
+fifo = True
+try:
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+except (OSError, AttributeError):
+    fifo = False
+periods, last, nxt = [], None, time.perf_counter()
+end = nxt + seconds
+while nxt < end:
+    nxt += 0.004
+    d = nxt - time.perf_counter()
+    if d > 0:
+        time.sleep(d)
+    now = time.perf_counter()
+    if last is not None:
+        periods.append(now - last)
+    last = now
+print(json.dumps({"periods_ms": [p * 1e3 for p in periods], "sched_fifo": fifo}))
+"""
+
+
+def platform_floor(seconds: float, cpu: int = 0) -> dict:
+    """Periods [ms] of a bare 250 Hz SCHED_FIFO sleep loop (no Ruckig, no parent): what the
+    OS/VM can deliver at all; a servo loop cannot be more regular than this."""
+    import json
+
+    proc = subprocess.run([sys.executable, "-c", _FLOOR_CODE, str(seconds), str(cpu)], capture_output=True,
+                          text=True, timeout=seconds + 60)
+    if proc.returncode != 0:
+        raise ModelError(f"platform floor loop failed: {proc.stderr[-400:]}")
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"periods_ms": np.asarray(doc["periods_ms"], float), "sched_fifo": doc["sched_fifo"]}
+
+
 #: bench mode -> controller settings
 MODES: dict[str, dict] = {
     "async_process": {"inference_mode": "async", "servo_process": True},
@@ -168,6 +213,8 @@ def run(options: BenchOptions) -> BenchReport:
         "onnx_intra_op_threads": 1, "pinning": "servo loop (process or thread) on CPU 0, inference on the last CPU (Linux); SCHED_FIFO 50 for the servo process where permitted",
         "loadavg_start": [round(x, 2) for x in load0],
         "actions": "scripted sway (timing bench: the model's outputs are computed and discarded)"})
+    _log(f"platform floor: a bare SCHED_FIFO sleep loop for {seconds:g} s")
+    floor = platform_floor(seconds)
     with tempfile.TemporaryDirectory(prefix="vitac-bench-control-") as tmp:
         results = {mode: _mode(policy, mode, seconds, Path(tmp)) for mode in MODES}
     report.config["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
@@ -185,6 +232,12 @@ def run(options: BenchOptions) -> BenchReport:
             report.results.append(summarise(f"{mode}_inference", r["inference_ms"], "ms"))
         s = r["summary"]
         report.results.append(figure(f"{mode}_starved_steps", s.timing.get("starved_steps", 0), "count"))
+    fp = floor["periods_ms"]
+    report.config["platform_floor_sched_fifo"] = floor["sched_fifo"]
+    report.baselines.append(figure("platform_floor_gaps_over_1.5_periods", int((fp > 1.5 * period).sum()), "count",
+                                   of=int(fp.size), source="bare SCHED_FIFO sleep loop, same machine, same run"))
+    report.baselines.append(summarise("platform_floor_period_deviation", np.abs(fp - period), "ms"))
+    report.baselines.append(figure("platform_floor_max_gap", float(fp.max()), "ms"))
     a, s_ = results["async_process"]["periods_ms"], results["sync"]["periods_ms"]
     report.baselines.append(figure("sync_max_gap", float(s_.max()), "ms", source="measured in this run"))
     report.baselines.append(figure("async_thread_max_gap", float(results["async_thread"]["periods_ms"].max()), "ms",

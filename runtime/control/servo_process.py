@@ -108,10 +108,22 @@ def _child_robot(spec: dict[str, Any] | None):
     return robot
 
 
+def _lock_memory() -> bool:
+    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault (and no reclaim behind one) in the loop."""
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.mlockall(1 | 2) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[str, Any]) -> None:
     """The child: drain messages, one Ruckig update, one ring row, sleep to the next deadline."""
     gc.disable()
-    info: dict[str, Any] = {"pid": os.getpid(), "pinned": False, "sched_fifo": False}
+    info: dict[str, Any] = {"pid": os.getpid(), "pinned": False, "sched_fifo": False, "memory_locked": False}
     if spec.get("cpus") and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, set(spec["cpus"]))
@@ -143,6 +155,8 @@ def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[s
         ring = np.ndarray((rows, _HEAD + 4 * n), dtype=np.float64, buffer=shm.buf, offset=8)
         streamer = JointStreamer(spec["period"], spec["max_velocity"], spec["max_acceleration"],
                                  spec["max_jerk"], spec["lower"], spec["upper"], spec["hold_after_s"])
+        ring[:] = 0.0                      # touch every page of the ring now, not in the loop
+        info["memory_locked"] = _lock_memory()
         period, serial, active, index = float(spec["period"]), 0, False, 0
         nan = np.full(n, np.nan)
         reply.send(("ready", info))
@@ -268,6 +282,7 @@ class ServoProcess:
         self._counter = np.ndarray((1,), dtype=np.int64, buffer=self._shm.buf, offset=0)
         self._counter[0] = 0
         self._ring = np.ndarray((RING_ROWS, width), dtype=np.float64, buffer=self._shm.buf, offset=8)
+        self._ring[:] = 0.0  # allocate the shared pages before the child's loop first writes them
         # a fresh interpreter, not a fork: forking a process that runs threads is unsafe
         self._proc = subprocess.Popen([sys.executable, "-m", "vitac.runtime.control.servo_process"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+import os
 import re
 import sys
 import threading
@@ -434,8 +435,18 @@ class TracingController:
                     t.join(timeout=30.0)
             self._finish(run)
 
+    def _other_cpus(self) -> list[int] | None:
+        """Servo-process mode: every CPU but the servo process's (None when that leaves none)."""
+        if not self.config.servo_cpus or not hasattr(os, "sched_getaffinity"):
+            return None
+        others = sorted(os.sched_getaffinity(0) - set(self.config.servo_cpus))
+        return others or None
+
     def _loop_plant(self, run: TracingRun) -> None:
         """Servo-process mode: forward the child's command rows to the robot every ~2 ms."""
+        # Off the servo CPU: on a kernel without PREEMPT_RT a long syscall of this process on
+        # that CPU (an HDF5 write) would delay the servo process's wake-up.
+        pin_thread(self._other_cpus())
         try:
             if not self._begin(run):
                 return
@@ -464,8 +475,8 @@ class TracingController:
 
     def _loop_steps(self, run: TracingRun) -> None:
         """Real-time step thread: a policy step whenever one is due on the plant clock."""
-        if not run.remote:  # with the servo process the servo CPU is the child's alone
-            pin_thread(self.config.servo_cpus)
+        # with the servo process the servo CPU is the child's alone
+        pin_thread(self._other_cpus() if run.remote else self.config.servo_cpus)
         run.servo_started.wait(30.0)
         try:
             while not run.done:

@@ -66,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--no-labels", action="store_true", help="do not label the episodes after writing")
     c.add_argument("--tactile-codec", choices=["png", "jpeg"], default="png",
                    help="tactile image codec: png (lossless, default) or jpeg (~10x smaller frames at 480 px)")
+    c.add_argument("--length-jitter", type=float, default=0.0,
+                   help="shorten each demonstration's traced length by up to this fraction, seeded (default 0; "
+                        "make sim-model uses 0.15 so the policy must see the end)")
     e = sub.add_parser("expert-eval", help="closed-loop outcome table of the scripted expert (no files)")
     _common(e, 100, 128)
     e.add_argument("--json", action="store_true", help="print one JSON document on stdout")
@@ -96,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     if args.sim_command == "collect":
         paths, trials = collect(args.out, objects, args.episodes, args.seed, image_size=size,
                                 tactile_size=tactile, workers=args.workers, overwrite=args.overwrite,
-                                label=not args.no_labels, progress=progress, tactile_codec=args.tactile_codec)
+                                label=not args.no_labels, progress=progress, tactile_codec=args.tactile_codec,
+                                length_jitter=args.length_jitter)
         table = outcome_table(trials)
         print(f"wrote {len(paths)} episode files to {args.out}", file=sys.stderr)
         print(format_outcome_table(table))

@@ -56,7 +56,7 @@ from vitac.runtime.kinematics import YumiKinematics
 from vitac.runtime.outcome import TrialResult, evaluate_trial
 from vitac.runtime.sim.env import SimEnvironment
 from vitac.runtime.sim.expert import ExpertConfig, TactileServoExpert
-from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS, get_preset
+from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS, ObjectPreset, get_preset
 from vitac.runtime.sim.sim_config import SimConfig
 from vitac.runtime.spaces import cartesian_vector, joint_vector
 from vitac.runtime.tactile import TactilePad
@@ -155,7 +155,31 @@ def _interpolate_and_step(env: SimEnvironment, q_from: np.ndarray, q_to: np.ndar
         env.step_servo()
 
 
-def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None = None,
+def traced_preset(object_name: str, seed: int, length_jitter: float = 0.0) -> ObjectPreset:
+    """The preset of one demonstration, its traced length shortened by up to ``length_jitter``.
+
+    ``L = L_0 (1 - u · length_jitter)`` with ``u ~ U[0, 1)`` drawn from the episode seed (a
+    stream of its own, so the layout and the expert are those of the un-jittered episode).
+    This is where the holding gripper grasps along the object: a lab's demonstrations trace
+    segments of varying length, and a policy trained on one fixed length per object learns
+    "stop after L_0 of travel" instead of looking at the end (measured: trained on the
+    fixed preset lengths, the policy's completion on the 0.36 m rope lags the truth by the
+    ratio of the 1D seen lengths, 0.36/0.39, and it over-traces every time). Only shorter:
+    the presets' lengths already fill YuMi's reachable corridor.
+
+    Raises:
+        InputError: ``length_jitter`` outside [0, 0.5].
+    """
+    preset = get_preset(object_name)
+    if not 0.0 <= length_jitter <= 0.5:
+        raise InputError("length_jitter", "a fraction in [0, 0.5]", repr(length_jitter))
+    if length_jitter == 0.0:
+        return preset
+    u = float(np.random.default_rng(np.random.SeedSequence([int(seed), 0x4C454E])).random())
+    return preset.model_copy(update={"length_m": preset.length_m * (1.0 - u * length_jitter)})
+
+
+def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: SimConfig | None = None,
                        expert_config: ExpertConfig | None = None, writer: Any = None,
                        record_top: bool = True, max_duration_s: float | None = None,
                        kinematics: YumiKinematics | None = None, trial_name: str = "") -> EpisodeRun:
@@ -243,7 +267,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
         if stop_frame is not None and k - stop_frame >= hold_frames:
             end_reason = "expert stopped at the end"
             break
-    trial = evaluate_trial(trial_name or object_name, seed, max_arc_reached_m=max_arc,
+    trial = evaluate_trial(trial_name or env.preset.name, seed, max_arc_reached_m=max_arc,
                            final_arc_m=truth.arc_length_m, length_m=preset.length_m,
                            holding_at_end=truth.holding and lost_at is None,
                            collision=truth.collision is not None, lost_at_arc_m=lost_at,
@@ -262,7 +286,7 @@ def run_expert_episode(object_name: str, seed: int, *, config: SimConfig | None 
 def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size: int = 480,
                     tactile_size: int | None = None, *, index: int | None = None, base_seed: int | None = None,
                     expert_config: ExpertConfig | None = None, overwrite: bool = False, label: bool = True,
-                    filename: str | None = None, tactile_codec: str = "png") -> Path:
+                    filename: str | None = None, tactile_codec: str = "png", length_jitter: float = 0.0) -> Path:
     """Simulate, record, classify and label one expert demonstration; returns the episode file.
 
     Args:
@@ -280,6 +304,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
         tactile_codec: ``"png"`` (lossless, the episode file's default: labels exactly
             recomputable) or ``"jpeg"`` (about 10x smaller tactile frames at 480 px; the labels then
             come from the decoded JPEG frames).
+        length_jitter: shorten the traced length by up to this fraction (:func:`traced_preset`).
 
     Raises:
         EpisodeError: the file exists and ``overwrite`` is false.
@@ -288,7 +313,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
     from vitac.runtime.episode import Episode, EpisodeMeta, EpisodeWriter, write_labels
     from vitac.runtime.labels import label_episode
 
-    preset = get_preset(object_name)
+    preset = traced_preset(object_name, seed, length_jitter)
     config = sim_config_for(image_size, tactile_size)
     expert_config = expert_config if expert_config is not None else ExpertConfig()
     out_dir = Path(out_dir)
@@ -310,8 +335,8 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
                        state_space="cartesian", notes="scripted tactile-servo expert demonstration (simulator)",
                        extra=extra)
     with EpisodeWriter(path, meta, tactile=tactile_codec, overwrite=overwrite) as writer:
-        run = run_expert_episode(object_name, seed, config=config, expert_config=expert_config, writer=writer,
-                                 kinematics=kin)
+        run = run_expert_episode(preset, seed, config=config, expert_config=expert_config, writer=writer,
+                                 kinematics=kin, trial_name=preset.name)
         writer.set_outcome({**run.trial.to_dict(), **run.details, "classifier": "vitac.runtime.outcome"})
     if label:
         with Episode.open(path) as episode:
@@ -330,9 +355,9 @@ def _jobs(objects: Sequence[str], episodes: int, seed: int) -> list[tuple[str, i
 
 
 def _collect_job(job: tuple) -> tuple[str, dict]:
-    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label, codec = job
+    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label, codec, jitter = job
     path = collect_episode(name, ep_seed, out_dir, image_size, tactile_size, index=index, base_seed=base_seed,
-                           overwrite=overwrite, label=label, tactile_codec=codec)
+                           overwrite=overwrite, label=label, tactile_codec=codec, length_jitter=jitter)
     from vitac.runtime.episode import Episode
 
     with Episode.open(path) as ep:
@@ -371,7 +396,8 @@ def _map(fn, jobs: list, workers: int, progress: bool, desc: str) -> list:
 
 def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: int = 0, *, image_size: int = 480,
             tactile_size: int | None = None, workers: int = 1, overwrite: bool = False, label: bool = True,
-            progress: bool = True, tactile_codec: str = "png") -> tuple[list[Path], list[TrialResult]]:
+            progress: bool = True, tactile_codec: str = "png",
+            length_jitter: float = 0.0) -> tuple[list[Path], list[TrialResult]]:
     """Collect ``episodes`` demonstrations per object into ``out_dir`` (files ``<object>_<i:03d>.hdf5``).
 
     Args:
@@ -385,13 +411,15 @@ def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: in
         label: label each file after writing.
         progress: show a tqdm progress bar (stderr).
         tactile_codec: tactile image codec (:func:`collect_episode`).
+        length_jitter: shorten each traced length by up to this fraction (:func:`traced_preset`).
 
     Returns:
         (episode paths, their trial results), in (object, index) order. Failed demonstrations
         are kept (labelled with their outcome); filter on ``Episode.outcome`` to train on
         successes only.
     """
-    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label, tactile_codec)
+    traced_preset(objects[0] if objects else "cable", 0, length_jitter)  # a bad fraction fails before any work
+    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label, tactile_codec, length_jitter)
             for n, i, s in _jobs(objects, episodes, seed)]
     results = _map(_collect_job, jobs, workers, progress, "collect")
     paths = [Path(p) for p, _ in results]
