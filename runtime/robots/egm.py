@@ -289,6 +289,11 @@ class EgmRobot(Robot):
 
         Returns:
             What was commanded (the held opening when there is no RWS link).
+
+        Raises:
+            InputError: not a finite (2,) vector (nothing is sent).
+            ControllerError: RWS refused or failed the write (HTTP 401, unknown RAPID symbol,
+                no connection); ``abb_robot_client`` raises bare ``Exception`` for these.
         """
         g = np.asarray(openings, dtype=float)
         if g.shape != (2,) or not np.all(np.isfinite(g)):
@@ -297,7 +302,11 @@ class EgmRobot(Robot):
             return self._gripper.copy()
         g = np.clip(g, 0.0, 0.025)
         for i, task in enumerate(("T_ROB_L", "T_ROB_R")):
-            self._rws.set_rapid_variable_num("gripper_target", float(g[i]) * 1e3, task)  # [mm] in RAPID
+            try:
+                self._rws.set_rapid_variable_num("gripper_target", float(g[i]) * 1e3, task)  # [mm] in RAPID
+            except Exception as exc:  # the library's errors are not VitacErrors: the controller would not trip
+                raise ControllerError(f"RWS gripper command: setting {task}/gripper_target at "
+                                      f"{self.config.rws_url} failed: {exc}") from exc
         self._gripper = g.copy()
         return g
 
