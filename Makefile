@@ -37,7 +37,7 @@ demo: $(RUNTIME_VENV)/.installed
 	$(RUNTIME_VENV)/bin/python -m vitac.demo
 
 # The paper's Table I ablation in simulation (train/ablation.py): six variants trained on the
-# same sim demonstrations as the bundled policy (seed 100, length jitter 0.15, 400 epochs),
+# same sim demonstrations as the bundled policy (seed 100, 400 epochs),
 # each evaluated with 100 trials. Hours on a CPU; a reduced run:
 #   make ablation ABLATION_ARGS="--episodes 6 --epochs 20 --trials 5 --image-size 64"
 ABLATION_ARGS ?= --collect-seed 100 --epochs 400
@@ -51,7 +51,7 @@ SIM_DATA ?= data/sim-seen
 SIM_RUN ?= runs/sim-small
 SIM_MODEL := runtime/assets/sim_policy.onnx
 sim-model: $(VENV)/.installed
-	$(VENV)/bin/vitac sim collect --out $(SIM_DATA) --episodes 25 --image-size 96 --seed 100 --length-jitter 0.15 --workers 2 --overwrite
+	$(VENV)/bin/vitac sim collect --out $(SIM_DATA) --episodes 25 --image-size 96 --seed 100 --workers 2 --overwrite
 	$(VENV)/bin/vitac train --data $(SIM_DATA) --config small --epochs 400 --out $(SIM_RUN) --plot
 	$(VENV)/bin/vitac export $(SIM_RUN) --out $(SIM_MODEL) --data $(SIM_DATA)
 	$(VENV)/bin/vitac model info $(SIM_MODEL) --json > runtime/assets/sim_policy.json

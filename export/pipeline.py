@@ -305,6 +305,9 @@ def write_model(model: Any, out: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=out.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a model is read by the daemon's user
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -129,7 +129,7 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
                   max_duration_s: float | None = None, workers: int = 1, device: str | None = None,
                   batch_size: int | None = None, exporter: str = "dynamo",
                   extra_train: Sequence[str] = (), collect_seed: int | None = None,
-                  length_jitter: float = 0.15) -> AblationPlan:
+                  length_jitter: float = 0.0) -> AblationPlan:
     """Build (not run) the ablation's commands.
 
     Args:
@@ -154,7 +154,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
         extra_train: further ``vitac train`` arguments (``--set KEY=VALUE`` ...).
         collect_seed: base seed of the demonstrations (None = ``seed``; ``make sim-model``
             collects with 100, so ``--collect-seed 100`` trains on the bundled policy's data).
-        length_jitter: ``vitac sim collect --length-jitter`` (0.15, as ``make sim-model``).
+        length_jitter: ``vitac sim collect --length-jitter`` (0: the preset lengths, as
+            ``make sim-model``).
 
     Raises:
         InputError: unknown variants or config, non-positive counts.
@@ -355,8 +356,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra `vitac train` argument (repeatable), e.g. --train-arg=--set=optim.lr=1e-4")
     parser.add_argument("--collect-seed", type=int, default=None,
                         help="base seed of the demonstrations (default: --seed; make sim-model uses 100)")
-    parser.add_argument("--length-jitter", type=float, default=0.15,
-                        help="vitac sim collect --length-jitter (default 0.15, as make sim-model)")
+    parser.add_argument("--length-jitter", type=float, default=0.0,
+                        help="vitac sim collect --length-jitter (default 0, as make sim-model)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     parser.add_argument("--force", action="store_true", help="redo steps whose output exists")
 

@@ -67,8 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--tactile-codec", choices=["png", "jpeg"], default="png",
                    help="tactile image codec: png (lossless, default) or jpeg (~10x smaller frames at 480 px)")
     c.add_argument("--length-jitter", type=float, default=0.0,
-                   help="shorten each demonstration's traced length by up to this fraction, seeded (default 0; "
-                        "make sim-model uses 0.15 so the policy must see the end)")
+                   help="shorten each demonstration's traced length by up to this fraction, seeded (default 0: "
+                        "the preset lengths; docs/evaluation.md has what 0.15 did to the small policy)")
     e = sub.add_parser("expert-eval", help="closed-loop outcome table of the scripted expert (no files)")
     _common(e, 100, 128)
     e.add_argument("--json", action="store_true", help="print one JSON document on stdout")

@@ -161,11 +161,12 @@ def traced_preset(object_name: str, seed: int, length_jitter: float = 0.0) -> Ob
     ``L = L_0 (1 - u · length_jitter)`` with ``u ~ U[0, 1)`` drawn from the episode seed (a
     stream of its own, so the layout and the expert are those of the un-jittered episode).
     This is where the holding gripper grasps along the object: a lab's demonstrations trace
-    segments of varying length, and a policy trained on one fixed length per object learns
-    "stop after L_0 of travel" instead of looking at the end (measured: trained on the
-    fixed preset lengths, the policy's completion on the 0.36 m rope lags the truth by the
-    ratio of the 1D seen lengths, 0.36/0.39, and it over-traces every time). Only shorter:
-    the presets' lengths already fill YuMi's reachable corridor.
+    segments of varying length. Only shorter: the presets' lengths already fill YuMi's
+    reachable corridor. Off by default. Measured with the ``small`` policy at 96 px
+    (docs/evaluation.md): trained on fixed lengths its completion is, in effect, distance
+    travelled over the object's usual length (on the 0.36 m rope it lags the truth by
+    0.36/0.39); trained with 0.15 jitter it does not learn to see the end either and stops
+    at the *mean* demonstrated length instead (seen objects: 40/50 early stops).
 
     Raises:
         InputError: ``length_jitter`` outside [0, 0.5].

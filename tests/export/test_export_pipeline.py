@@ -215,3 +215,25 @@ def test_export_options_are_validated():
         with pytest.raises(ConfigError) as info:
             ExportOptions(**kwargs)
         assert info.value.field == field
+
+
+def test_written_model_is_readable_by_others_under_the_umask(tmp_path):
+    """mkstemp makes 0600 files; the model a daemon user must read gets 0666 & ~umask instead."""
+    import os
+
+    import onnx
+    from onnx import TensorProto, helper
+
+    from vitac.export.pipeline import write_model
+
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+    old = os.umask(0o022)
+    try:
+        path = write_model(helper.make_model(graph), tmp_path / "m.onnx")
+    finally:
+        os.umask(old)
+    assert (path.stat().st_mode & 0o777) == 0o644
+    assert onnx.load(str(path)).graph.node[0].op_type == "Identity"
+    assert not list(tmp_path.glob(".m.onnx.tmp-*"))
