@@ -611,6 +611,8 @@ class TracingRun:
         if periods.size:
             out["servo_period_p50_ms"] = float(np.median(periods) * 1e3)
             out["servo_period_p99_ms"] = float(np.percentile(periods, 99) * 1e3)
+        if self.remote:  # where the stream came from: pid, SCHED_FIFO, pinned, memory locked
+            out["servo_process"] = {**self.streamer.info, "lost_rows": self.streamer.lost_rows}
         if self.inference_samples:
             out["inference_ms_median"] = float(np.median(self.inference_samples) * 1e3)
         if self.e2e_samples:

@@ -252,6 +252,7 @@ def test_realtime_mode_with_the_servo_process_records_and_stops(tmp_path):
     assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED)
     assert Episode.open(s.path).outcome is not None and s.timing["servo_ticks"] > 100
     assert 3.0 < s.timing["servo_period_p50_ms"] < 5.0
+    assert s.timing["servo_process"]["lost_rows"] == 0 and s.timing["servo_process"]["sched_fifo"] is False
     # the process is kept for the next run
     pid = c._servo.info["pid"]
     s2 = c.run_episode(TraceParams(max_duration_s=0.5), timeout=60)
