@@ -303,6 +303,13 @@ class ServoProcess:
         if tag == "error":
             self.close()
             raise ControllerError(f"the servo process could not start: {self.info}")
+        if self.owns_robot:  # the first feedback row, so ServoRobot.read_state is valid at once
+            deadline = time.monotonic() + 2.0
+            while int(self._counter[0]) == 0:
+                if time.monotonic() > deadline or self._proc.poll() is not None:
+                    self.close()
+                    raise ControllerError("the servo process connected the robot but wrote no feedback row")
+                time.sleep(0.001)
         self._serial = 0
         self._read = 0
         self._position = np.zeros(self.n)
