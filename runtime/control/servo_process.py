@@ -53,7 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from vitac.runtime.errors import ControllerError, InputError, describe_array
+from vitac.runtime.control.streaming import finite_vector
+from vitac.runtime.errors import ControllerError
 from vitac.runtime.robot import Robot, RobotState
 
 __all__ = ["ServoProcess", "ServoRecord", "ServoRobot", "RING_ROWS"]
@@ -329,10 +330,7 @@ class ServoProcess:
             raise ControllerError(f"cannot reach the servo process: {exc}") from exc
 
     def _vector(self, name: str, x) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.n,) or not np.all(np.isfinite(x)):
-            raise InputError(name, f"finite ({self.n},)", describe_array(x))
-        return x
+        return finite_vector(name, x, self.n)
 
     def resume(self) -> None:
         """Start ticking (a run begins)."""

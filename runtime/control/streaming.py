@@ -21,7 +21,15 @@ import ruckig
 
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
-__all__ = ["StreamSample", "JointStreamer"]
+__all__ = ["StreamSample", "JointStreamer", "finite_vector"]
+
+
+def finite_vector(name: str, x, n: int) -> np.ndarray:
+    """``x`` as a float (n,) array; InputError naming ``name`` unless finite and of that shape."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (n,) or not np.all(np.isfinite(x)):
+        raise InputError(name, f"finite ({n},)", describe_array(x))
+    return x
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,10 +107,7 @@ class JointStreamer:
         self._otg.reset()
 
     def _vector(self, name: str, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.n,) or not np.all(np.isfinite(x)):
-            raise InputError(name, f"finite ({self.n},)", describe_array(x))
-        return x
+        return finite_vector(name, x, self.n)
 
     @property
     def position(self) -> np.ndarray:

@@ -406,27 +406,16 @@ class TracingController:
         finally:
             self._finish(run)
 
-    def _loop_servo(self, run: TracingRun) -> None:
-        """Real-time servo thread: Ruckig sample and command every period on perf_counter deadlines."""
-        pin_thread(self.config.servo_cpus)
+    def _servo_side(self, run: TracingRun, what: str, loop) -> None:
+        """Begin the run, run ``loop(run)`` until it is done, then finish it (any crash is a fault)."""
         try:
             if not self._begin(run):
                 return
             run.servo_started.set()
-            next_tick = time.perf_counter()
-            while not run.done:
-                self._check_stop_request(run)
-                with run.lock:
-                    run.servo_tick(time.perf_counter())
-                next_tick += run.period
-                delay = next_tick - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -run.period:
-                    next_tick = time.perf_counter()  # fell behind: re-anchor (counted as a miss)
+            loop(run)
         except Exception as exc:
-            log.exception("servo thread crashed")
-            run.trip(Fault(FaultKind.INTERNAL, f"servo thread crashed: {type(exc).__name__}: {exc}"))
+            log.exception("%s crashed", what)
+            run.trip(Fault(FaultKind.INTERNAL, f"{what} crashed: {type(exc).__name__}: {exc}"))
             run.phase = "done"
         finally:
             run.servo_started.set()
@@ -434,6 +423,24 @@ class TracingController:
                 if t is not threading.current_thread():
                     t.join(timeout=30.0)
             self._finish(run)
+
+    def _loop_servo(self, run: TracingRun) -> None:
+        """Real-time servo thread: Ruckig sample and command every period on perf_counter deadlines."""
+        pin_thread(self.config.servo_cpus)
+        self._servo_side(run, "servo thread", self._servo_ticks)
+
+    def _servo_ticks(self, run: TracingRun) -> None:
+        next_tick = time.perf_counter()
+        while not run.done:
+            self._check_stop_request(run)
+            with run.lock:
+                run.servo_tick(time.perf_counter())
+            next_tick += run.period
+            delay = next_tick - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -run.period:
+                next_tick = time.perf_counter()  # fell behind: re-anchor (counted as a miss)
 
     def _other_cpus(self) -> list[int] | None:
         """Servo-process mode: every CPU but the servo process's (None when that leaves none)."""
@@ -447,31 +454,20 @@ class TracingController:
         # Off the servo CPU: on a kernel without PREEMPT_RT a long syscall of this process on
         # that CPU (an HDF5 write) would delay the servo process's wake-up.
         pin_thread(self._other_cpus())
-        try:
-            if not self._begin(run):
+        self._servo_side(run, "plant thread", self._plant_rows)
+
+    def _plant_rows(self, run: TracingRun) -> None:
+        while not run.done:
+            self._check_stop_request(run)
+            rows = run.streamer.read_new()
+            if rows:
+                with run.lock:
+                    run.servo_rows(rows)
+            elif not run.streamer.alive:
+                run.trip(Fault(FaultKind.LINK_LOST, "the servo process died"))
+                run.phase = "done"
                 return
-            run.servo_started.set()
-            while not run.done:
-                self._check_stop_request(run)
-                rows = run.streamer.read_new()
-                if rows:
-                    with run.lock:
-                        run.servo_rows(rows)
-                elif not run.streamer.alive:
-                    run.trip(Fault(FaultKind.LINK_LOST, "the servo process died"))
-                    run.phase = "done"
-                    break
-                time.sleep(0.002)
-        except Exception as exc:
-            log.exception("plant thread crashed")
-            run.trip(Fault(FaultKind.INTERNAL, f"plant thread crashed: {type(exc).__name__}: {exc}"))
-            run.phase = "done"
-        finally:
-            run.servo_started.set()
-            for t in self._threads:
-                if t is not threading.current_thread():
-                    t.join(timeout=30.0)
-            self._finish(run)
+            time.sleep(0.002)
 
     def _loop_steps(self, run: TracingRun) -> None:
         """Real-time step thread: a policy step whenever one is due on the plant clock."""

@@ -14,9 +14,8 @@ from vitac.runtime.sim.sim_config import SimConfig
 from vitac.runtime.tactile import TactilePad
 
 
-def test_controller_streams_to_egm_and_records_a_robot_episode(tmp_path):
-    """Real-time run over EGM: hundreds of EgmSensor commands reach the fake arms, the stop is controlled,
-    the episode is recorded as a robot run awaiting its label."""
+def _sim_scene_and_replayed_cameras():
+    """A simulated cable scene (its robot start joints) and its frames replayed as cameras."""
     env = SimEnvironment("cable", seed=0, config=SimConfig(top_size_px=(64, 64),
                                                            pad=TactilePad(image_width_px=96, image_height_px=96)))
     frames = {"top": [], "tactile": []}
@@ -25,6 +24,13 @@ def test_controller_streams_to_egm_and_records_a_robot_episode(tmp_path):
         for name in frames:
             frames[name].append(env.cameras[name].read().image)
     cameras = {n: ReplayCamera(np.stack(f), name=n, fps=30.0, loop=True, realtime=True) for n, f in frames.items()}
+    return env, cameras
+
+
+def test_controller_streams_to_egm_and_records_a_robot_episode(tmp_path):
+    """Real-time run over EGM: hundreds of EgmSensor commands reach the fake arms, the stop is controlled,
+    the episode is recorded as a robot run awaiting its label."""
+    env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics
     robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
     robot.bind()
@@ -68,14 +74,7 @@ def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_
     from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
     from vitac.runtime.control.tracing_run import streamer_limits
 
-    env = SimEnvironment("cable", seed=0, config=SimConfig(top_size_px=(64, 64),
-                                                           pad=TactilePad(image_width_px=96, image_height_px=96)))
-    frames = {"top": [], "tactile": []}
-    for _ in range(8):
-        env.step_for(0.02)
-        for name in frames:
-            frames[name].append(env.cameras[name].read().image)
-    cameras = {n: ReplayCamera(np.stack(f), name=n, fps=30.0, loop=True, realtime=True) for n, f in frames.items()}
+    env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics
     left, right = _free_udp_ports(2)
     fake = FakeEgmController({"left": left, "right": right}, env.q_start).start()
