@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from vitac.runtime.control.streaming import finite_vector
+from vitac.runtime.control.streaming import StreamState, finite_vector
 from vitac.runtime.errors import ControllerError
 from vitac.runtime.robot import Robot, RobotState
 
@@ -236,11 +236,11 @@ def main() -> int:
     return 0
 
 
-class ServoProcess:
+class ServoProcess(StreamState):
     """Parent side: a :class:`~vitac.runtime.control.streaming.JointStreamer` in a child process.
 
     Offers the streamer's interface (:meth:`reset`, :meth:`set_target`, :meth:`stop`,
-    :attr:`position`, :attr:`stopping`, :attr:`at_rest`) so the controller's policy step is
+    :attr:`position` — the newest row the parent has read —, :attr:`stopping`, :attr:`at_rest`) so the controller's policy step is
     the same code for both, plus :meth:`read_new` for the rows the child produced.
 
     Args:
@@ -401,19 +401,6 @@ class ServoProcess:
         """The newest row, whether or not :meth:`read_new` has consumed it (None before the first)."""
         end = int(self._counter[0])
         return None if end == 0 else self._record(self._ring[(end - 1) % RING_ROWS].copy())
-
-    @property
-    def position(self) -> np.ndarray:
-        """The newest streamed position the parent has read (n,) [rad]."""
-        return self._position.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self._velocity.copy()
-
-    @property
-    def stopping(self) -> bool:
-        return self._stopping
 
     @property
     def at_rest(self) -> bool:

@@ -21,7 +21,7 @@ import ruckig
 
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
-__all__ = ["StreamSample", "JointStreamer", "finite_vector"]
+__all__ = ["StreamSample", "StreamState", "JointStreamer", "finite_vector"]
 
 
 def finite_vector(name: str, x, n: int) -> np.ndarray:
@@ -49,7 +49,31 @@ class StreamSample:
     moving: bool
 
 
-class JointStreamer:
+class StreamState:
+    """The read side both streamers share (in-process :class:`JointStreamer` and
+    :class:`~vitac.runtime.control.servo_process.ServoProcess`): the last streamed command."""
+
+    _position: np.ndarray
+    _velocity: np.ndarray
+    _stopping: bool
+
+    @property
+    def position(self) -> np.ndarray:
+        """The last streamed position (n,) [rad]."""
+        return self._position.copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The last streamed velocity (n,) [rad/s]."""
+        return self._velocity.copy()
+
+    @property
+    def stopping(self) -> bool:
+        """True while decelerating to rest (after ``stop`` or a missed target)."""
+        return self._stopping
+
+
+class JointStreamer(StreamState):
     """Ruckig online trajectory generation toward the latest joint target.
 
     Args:
@@ -108,21 +132,6 @@ class JointStreamer:
 
     def _vector(self, name: str, x: np.ndarray) -> np.ndarray:
         return finite_vector(name, x, self.n)
-
-    @property
-    def position(self) -> np.ndarray:
-        """The last streamed position (n,) [rad]."""
-        return self._position.copy()
-
-    @property
-    def velocity(self) -> np.ndarray:
-        """The last streamed velocity (n,) [rad/s]."""
-        return self._velocity.copy()
-
-    @property
-    def stopping(self) -> bool:
-        """True while decelerating to rest (after :meth:`stop` or a missed target)."""
-        return self._stopping
 
     def set_target(self, position: np.ndarray, velocity: np.ndarray | None = None,
                    arrival_s: float = 0.0) -> np.ndarray:
