@@ -78,5 +78,11 @@ class DistributedContext:
         return bool(t.item())
 
     def close(self) -> None:
+        """Leave the process group together: a barrier first, so no rank destroys it while
+        another still has a gloo collective in flight (that rank then aborts at exit with
+        "terminate called without an active exception")."""
         if self.enabled and dist.is_initialized():
-            dist.destroy_process_group()
+            try:
+                dist.barrier()
+            finally:
+                dist.destroy_process_group()
