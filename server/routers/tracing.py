@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import threading
 
-from fastapi import APIRouter, Depends, Request, status
+from fastapi import APIRouter, Body, Depends, Request, status
 
 from vitac.server.deps import get_controller, require_token
 from vitac.server.schemas import StartRequest, StartResponse, StateResponse, error_responses
@@ -15,12 +15,13 @@ _start_lock = threading.Lock()  # the controller refuses a second start; this ke
 
 @router.post("/tracing/start", response_model=StartResponse, status_code=status.HTTP_202_ACCEPTED,
              responses=error_responses(400, 409))
-def start(body: StartRequest, request: Request, controller=Depends(get_controller)) -> StartResponse:
-    """Start a trace. 409 with the current state when running, when a fault is latched, or
-    when the controller refuses (no tactile contact, no model)."""
+def start(request: Request, body: StartRequest | None = Body(None), controller=Depends(get_controller)) -> StartResponse:
+    """Start a trace. No body (or an empty one) means the defaults. 409 with the current state
+    when running, when a fault is latched, or when the controller refuses (no tactile
+    contact, no model)."""
     from vitac.runtime.control import TraceParams
 
-    params = TraceParams(**body.model_dump())
+    params = TraceParams(**(body or StartRequest()).model_dump())
     with _start_lock:
         episode_id = controller.start(params)
     request.app.state.metrics.traces_started.inc()

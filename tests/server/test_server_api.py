@@ -47,6 +47,17 @@ def test_bad_start_body_is_422_naming_the_field(server):
     assert "completion_threshold" in r.text
 
 
+def test_start_without_a_body_uses_the_defaults(server):
+    """POST /v1/tracing/start with no body, and with an empty one, starts a trace (202), not 422."""
+    client, _ = server
+    for kwargs in ({}, {"content": b"", "headers": {**auth(), "Content-Type": "application/json"}}):
+        r = client.post("/v1/tracing/start", **({"headers": auth()} | kwargs))
+        assert r.status_code == 202, r.text
+        wait_state(client, {"running"})
+        assert client.post("/v1/tracing/stop", headers=auth()).status_code == 200
+        wait_state(client, {"stopped", "completed"})
+
+
 def test_trace_over_http_start_conflict_stop_and_label(server):
     """Start -> running; a second start -> 409 with the state; stop is idempotent; the run is an
     episode that can be labelled."""
