@@ -30,7 +30,7 @@ controller:                        # vitac.runtime.control.ControllerConfig
   completion_threshold: 0.985
   completion_steps: 3
   max_duration_s: 60
-  max_tcp_speed: 0.4               # [m/s], paper V-A
+  max_tcp_speed_mps: 0.4               # [m/s], paper V-A
   hold_arm: left                   # the holding arm stays still
   contact_lost_frames: 10
   stale_timeout_s: 0.2

@@ -19,12 +19,22 @@ import numpy as np
 
 @dataclasses.dataclass
 class BenchOptions:
-    """Options common to every bench (``vitac bench NAME --config ... --quick``)."""
+    """Options common to every bench (``vitac bench NAME --config ... --quick``).
+
+    Attributes:
+        config: model size preset (``paper`` / ``small``) for benches that time a model.
+        quick: fewer repeats (a smoke run).
+        repeats: timed repeats, overriding the bench's own count.
+        model: ONNX file for benches that run one.
+        random_model: ``model`` is a random-weight ``config``-size model the bench dispatcher
+            built (:mod:`vitac.bench_models`), not the user's.
+    """
 
     config: str | None = None
     quick: bool = False
     repeats: int | None = None
     model: str | None = None
+    random_model: bool = False
 
     def n(self, default: int, quick: int) -> int:
         """Number of timed repeats: ``--repeats`` if given, else ``quick`` or ``default``."""

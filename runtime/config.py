@@ -7,21 +7,46 @@ what was expected, and the file.
 """
 from __future__ import annotations
 
+import logging
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from vitac.runtime.errors import ConfigError
 
 T = TypeVar("T", bound="ConfigModel")
 
 
+log = logging.getLogger(__name__)
+
+
 class ConfigModel(BaseModel):
-    """Base of every configuration model: strict keys, validated on assignment."""
+    """Base of every configuration model: strict keys, validated on assignment.
+
+    A model that renamed a key (every quantity names its unit, ``max_tcp_speed`` ->
+    ``max_tcp_speed_mps``) lists ``old: new`` in :attr:`renamed_fields`: an existing file
+    with the old key still loads, with a warning naming the new key; giving both is an error.
+    """
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    renamed_fields: ClassVar[dict[str, str]] = {}
+
+    @model_validator(mode="before")
+    @classmethod
+    def _read_renamed_keys(cls, data: Any) -> Any:
+        if not cls.renamed_fields or not isinstance(data, dict):
+            return data
+        data = dict(data)
+        for old, new in cls.renamed_fields.items():
+            if old not in data:
+                continue
+            if new in data:
+                raise ValueError(f"both {old!r} (the old name) and {new!r} are given; keep {new!r} only")
+            log.warning("%s: the key %r is now %r (read as such; rename it in the file)", cls.__name__, old, new)
+            data[new] = data.pop(old)
+        return data
 
 
 def config_error_from_validation(exc: ValidationError, file: str | Path | None = None) -> ConfigError:

@@ -53,7 +53,7 @@ def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
     sections against their own models, and that the model file exists.
 
     Raises:
-        ConfigError: naming the field (``controller.max_tcp_speed``, ``robot.ports``, ``model``).
+        ConfigError: naming the field (``controller.max_tcp_speed_mps``, ``robot.ports``, ``model``).
     """
     from vitac.runtime.control import ControllerConfig
     from vitac.runtime.errors import ConfigError

@@ -323,7 +323,7 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
            "times_s": dict(times or {})}
     _atomic_write(written["results"], json.dumps(doc, indent=1))
     if plot:
-        from vitac.runtime.eval_plot import PlotUnavailable, plot_outcomes
+        from vitac.runtime.evaluation.plot import PlotUnavailable, plot_outcomes
 
         try:
             written["plot"] = plot_outcomes({VARIANT_LABELS.get(v, v): d["overall"] for v, d in results.items()},

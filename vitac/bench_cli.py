@@ -63,7 +63,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, help="ONNX model for benches that run one")
 
 
+#: Runtime benches that time a model: without ``--model`` they get a random-weight one from
+#: :func:`vitac.bench_models.cached_random_model` (runtime/ cannot build it: no torch there).
+RANDOM_MODEL_BENCHES: frozenset[str] = frozenset({"control"})
+
+
 def run_one(name: str, options: BenchOptions) -> BenchReport:
+    if name in RANDOM_MODEL_BENCHES and not options.model:
+        from vitac.bench_models import cached_random_model
+
+        model = cached_random_model(options.config or "paper")
+        options = dataclasses.replace(options, model=str(model), random_model=True)
     module = importlib.import_module(BENCHES[name])
     return module.run(options)
 

@@ -3,10 +3,11 @@
 What runs: the tracing controller in real-time mode on the embedded simulator (servo thread
 at 250 Hz on ``perf_counter`` deadlines, step thread at the model's 30 Hz, inference on its
 own thread), for 30 s (5 s with ``--quick``) per mode, with an ONNX model running
-onnxruntime on one intra-op thread (the "other core"). The model is ``--model``, else the
+onnxruntime on one intra-op thread (the "other core"). The model is ``--model``; without
+it the bench dispatcher (:func:`vitac.bench_models.cached_random_model`) hands this bench the
 ``paper``-size model with random weights (``--config small`` for the small one), exported
-once through ``vitac.export`` in a subprocess (needs the ``[train]`` extra) and cached in
-``~/.cache/vitac/bench/``.
+once by the export part (needs the ``[train]`` extra) and cached in ``~/.cache/vitac/bench/``:
+runtime/ neither imports nor starts training or export code.
 
 The timing, not the model's behaviour, is what is measured: every inference is the real
 ONNX run on the real preprocessed frames, but the actions executed are a slow scripted sway
@@ -48,37 +49,13 @@ from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
 from vitac.runtime.errors import ModelError
 from vitac.runtime.policy_base import Policy, PolicyOutput
 
-__all__ = ["run", "SwayPolicy", "cached_random_model"]
+__all__ = ["run", "SwayPolicy"]
 
 
 
 
 def _log(text: str) -> None:
     print(f"[bench control] {text}", file=sys.stderr, flush=True)
-
-
-def cached_random_model(config: str) -> Path:
-    """A random-init ``config``-size model exported once (subprocess, needs the [train] extra).
-
-    Raises:
-        ModelError: the export failed (the message says to pass ``--model``).
-    """
-    cache = Path(os.environ.get("VITAC_CACHE", Path.home() / ".cache" / "vitac")) / "bench"
-    cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"{config}_random_seed0.onnx"
-    if path.is_file():
-        return path
-    _log(f"exporting a random-weight {config} model to {path} (once)")
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp_path = Path(tmp) / path.name
-        # a separate process: the runtime never imports the training/export code itself
-        proc = subprocess.run([sys.executable, "-m", "vitac.export.bench_model", config, str(tmp_path)],
-                              capture_output=True, text=True, timeout=1800)
-        if proc.returncode != 0 or not tmp_path.is_file():
-            raise ModelError(f"could not export a {config} model for the bench (is the [train] extra installed?); "
-                             f"pass --model FILE instead. {proc.stderr[-800:]}")
-        os.replace(tmp_path, path)
-    return path
 
 
 class SwayPolicy(Policy):
@@ -189,8 +166,8 @@ def _mode(model_policy: Policy, mode: str, seconds: float, tmp: Path) -> dict:
         summary = c.run_episode(TraceParams(max_duration_s=seconds), timeout=seconds + 600)
         run = c._run
         return {"periods_ms": np.asarray(run.deadlines.periods, float) * 1e3,
-                "e2e_ms": np.asarray(run.e2e_wall_samples, float) * 1e3,
-                "inference_ms": np.asarray(run.inference_samples, float) * 1e3,
+                "e2e_ms": np.asarray(run.latency.wall_samples_s, float) * 1e3,
+                "inference_ms": np.asarray(run.source.compute_samples, float) * 1e3,
                 "summary": summary}
     finally:
         c.close()
@@ -201,14 +178,17 @@ def run(options: BenchOptions) -> BenchReport:
     from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
 
     config = options.config or "paper"
-    model = Path(options.model) if options.model else cached_random_model(config)
+    if not options.model:
+        raise ModelError("the control bench times a model: pass --model FILE (`vitac bench control` builds a "
+                         "random-weight one itself when the [train] extra is installed)")
+    model = Path(options.model)
     seconds = 5.0 if options.quick else 30.0
     if options.repeats:
         seconds = float(options.repeats)
     policy = OnnxPolicy.load(model, OnnxPolicyConfig(providers=["cpu"], intra_op_threads=1, warmup_runs=2))
     load0 = os.getloadavg()
     report = BenchReport("control", config={
-        "model": str(model), "model_config": config if not options.model else "given", "seconds_per_mode": seconds,
+        "model": str(model), "model_config": config if options.random_model else "given", "seconds_per_mode": seconds,
         "servo_rate_hz": 250.0, "policy_rate_hz": policy.fps, "chunk_size": policy.chunk_size,
         "onnx_intra_op_threads": 1, "pinning": "servo loop (process or thread) on CPU 0, inference on the last CPU (Linux); SCHED_FIFO 50 for the servo process where permitted",
         "loadavg_start": [round(x, 2) for x in load0],

@@ -7,13 +7,13 @@
                [--set completion_threshold=0.97] [--episodes-dir DIR]
 
 Runs ``--trials`` seeded trials per object through the tracing controller in simulated time
-(:mod:`vitac.runtime.evaluation`) and prints, per object and overall, the success rate with
+(:mod:`vitac.runtime.evaluation.run`) and prints, per object and overall, the success rate with
 its Wilson 95 % interval, the robot-collision, early-stopping, over-tracing and
 object-dropping counts, the success time (mean ± sd) and the completion ratio (paper
 section IV-D, Tables I-III). ``--model`` defaults to the bundled sim policy
 (``vitac.runtime.assets/sim_policy.onnx``, built by ``make sim-model``).
 
-``--json`` prints one JSON document on stdout (:func:`~vitac.runtime.evaluation.evaluation_document`):
+``--json`` prints one JSON document on stdout (:func:`~vitac.runtime.evaluation.table.evaluation_document`):
 ``{"objects": {name: entry}, "overall": entry, "trials": [...], "config": {...}, "model": {...}}``,
 an entry holding ``n``, ``counts``, ``<class>_rate`` fractions with ``<class>_interval``
 Wilson 95 % intervals for every class, ``success_time_mean_s``/``_sd_s`` and
@@ -72,8 +72,10 @@ def _write_json(path: Path, doc: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; print the table (or JSON); returns the exit status."""
     from vitac.runtime.config import build_config
-    from vitac.runtime.evaluation import EvalConfig, evaluation_document, run_evaluation
-    from vitac.runtime.outcome import format_outcome_table
+    from vitac.runtime.evaluation.config import EvalConfig
+    from vitac.runtime.evaluation.outcome import format_outcome_table
+    from vitac.runtime.evaluation.run import run_evaluation
+    from vitac.runtime.evaluation.table import evaluation_document
     from vitac.runtime.sim.cli import parse_objects
 
     if args.trials < 1:
@@ -102,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
-            from vitac.runtime.eval_plot import PlotUnavailable
+            from vitac.runtime.evaluation.plot import PlotUnavailable
 
             raise PlotUnavailable("needed by --plot") from None
     result = run_evaluation(cfg, progress=not args.no_progress)
@@ -110,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         _write_json(args.out, doc)
     if args.plot is not None:
-        from vitac.runtime.eval_plot import groups_from_table, plot_outcomes
+        from vitac.runtime.evaluation.plot import groups_from_table, plot_outcomes
 
         who = result.model.name if result.model is not None else "scripted expert"
         plot_outcomes(groups_from_table(doc), args.plot,

@@ -1,7 +1,7 @@
 """``vitac label DIR [--force] [--json]``: write contact and completion labels into episode files.
 
 Labels every complete episode file in ``DIR`` (or the single FILE given) with
-:func:`vitac.runtime.labels.label_episode` and stores them with
+:func:`vitac.runtime.labeller.label_episode` and stores them with
 :func:`vitac.runtime.episode.write_labels` (atomic). Files already labelled are skipped
 unless ``--force``. A file that cannot be labelled (no contact on any frame, unreadable) is
 reported and the others go on; the exit status is 1 if any failed. ``--workers N`` labels
@@ -47,7 +47,7 @@ def _files(path: Path) -> list[Path]:
 def label_file(path: Path, force: bool = False, contact_config: dict | None = None) -> tuple[str, dict[str, Any]]:
     """Label one file; returns ``(status, entry)`` with status ``labelled``, ``skipped`` or ``failed``."""
     from vitac.runtime.contact import ContactConfig, ContactExtractor
-    from vitac.runtime.labels import label_episode
+    from vitac.runtime.labeller import label_episode
 
     t0 = time.perf_counter()
     try:

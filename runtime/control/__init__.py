@@ -13,7 +13,7 @@ from vitac.runtime.control.plant import HardwarePlant, Plant, SimPlant
 from vitac.runtime.control.states import (ControllerEvent, ControllerFault, ControllerState, ControllerStatus, Fault,
                                           FaultKind, StartRefused)
 from vitac.runtime.control.tracing_controller import TracingController
-from vitac.runtime.control.tracing_run import RunSummary
+from vitac.runtime.control.step_record import RunSummary
 
 __all__ = ["ControllerConfig", "TraceParams", "EventBus", "EventSubscription", "build_controller_from_config",
            "build_expert_policy", "build_sim_controller", "HardwarePlant", "Plant", "SimPlant", "ControllerEvent",

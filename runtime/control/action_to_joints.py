@@ -5,8 +5,8 @@ are converted to joint angles before being executed"):
 
 1. refuse non-finite actions (a fault, never a guess);
 2. ``cartesian`` space: renormalise both quaternions onto ``qw >= 0``, clamp each arm's
-   step from its previous command so the TCP moves at most ``max_tcp_speed`` (0.4 m/s) and
-   turns at most ``max_tcp_angular_speed``; optionally hold the holding arm still; check
+   step from its previous command so the TCP moves at most ``max_tcp_speed_mps`` (0.4 m/s) and
+   turns at most ``max_tcp_angular_speed_radps``; optionally hold the holding arm still; check
    the workspace box; solve IK warm-started from the previous joint target (one step away
    from the current state), joint limits respected, and check the residual;
    ``joint`` space: clip into the joint limits and scale the joint step so the TCP speed
@@ -26,9 +26,9 @@ from vitac.runtime.control.speed_clamp import clamp_pose_step
 from vitac.runtime.control.states import ControllerFault, Fault, FaultKind
 from vitac.runtime.errors import InputError
 from vitac.runtime.spaces import ARMS
-from vitac.runtime.transforms import canonical_quaternion, pose_to_matrix, quaternion_to_matrix
+from vitac.runtime.transforms import canonical_quaternion, pose_to_matrix, rotation_vector_between
 
-__all__ = ["JointTarget", "ActionToJoints", "rotation_vector_between"]
+__all__ = ["JointTarget", "ActionToJoints"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,32 +40,20 @@ class JointTarget:
         velocity: (14,) feed-forward at the target [rad/s].
         ee_pose: (14,) commanded TCP poses after clamping (spaces layout).
         gripper: (2,) commanded openings [m].
-        tcp_speed: requested speed of the fastest moving TCP before clamping [m/s].
+        tcp_speed_mps: requested speed of the fastest moving TCP before clamping [m/s].
         clamped: whether the speed clamp shortened the step.
-        ik_position_error: IK residual [m] (0 in joint space).
-        ik_rotation_error: IK residual [rad].
+        ik_position_error_m: IK residual [m] (0 in joint space).
+        ik_rotation_error_rad: IK residual [rad].
     """
 
     q: np.ndarray
     velocity: np.ndarray
     ee_pose: np.ndarray
     gripper: np.ndarray
-    tcp_speed: float
+    tcp_speed_mps: float
     clamped: bool
-    ik_position_error: float = 0.0
-    ik_rotation_error: float = 0.0
-
-
-def rotation_vector_between(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) [rad] in the world frame taking orientation ``q0`` to ``q1`` (``R1 R0^T``)."""
-    r = quaternion_to_matrix(q1) @ quaternion_to_matrix(q0).T
-    c = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(c))
-    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    s = np.linalg.norm(axis)
-    if s < 1e-12:
-        return np.zeros(3)
-    return axis / s * angle
+    ik_position_error_m: float = 0.0
+    ik_rotation_error_rad: float = 0.0
 
 
 def _fault(kind: FaultKind, message: str, **data) -> ControllerFault:
@@ -86,7 +74,7 @@ class ActionToJoints:
         if state_space not in ("cartesian", "joint"):
             raise InputError("state_space", "'cartesian' or 'joint'", repr(state_space))
         self.kin, self.state_space, self.dt, self.config = kinematics, state_space, float(dt), config
-        margin = config.joint_limit_margin
+        margin = config.joint_limit_margin_rad
         self.lower = np.asarray(kinematics.lower, float) + margin
         self.upper = np.asarray(kinematics.upper, float) - margin
         self._prev_pose: np.ndarray | None = None
@@ -123,13 +111,13 @@ class ActionToJoints:
         return a
 
     def _check_workspace(self, ee_pose: np.ndarray) -> None:
-        lo, hi = np.array(self.config.workspace_min), np.array(self.config.workspace_max)
+        lo, hi = np.array(self.config.workspace_min_m), np.array(self.config.workspace_max_m)
         for i, arm in enumerate(ARMS):
             p = ee_pose[7 * i:7 * i + 3]
             if np.any(p < lo) or np.any(p > hi):
                 raise _fault(FaultKind.WORKSPACE_LIMIT,
                              f"{arm} TCP target {np.round(p, 4).tolist()} m is outside the workspace box "
-                             f"{list(self.config.workspace_min)}..{list(self.config.workspace_max)} m",
+                             f"{list(self.config.workspace_min_m)}..{list(self.config.workspace_max_m)} m",
                              arm=arm, position=p.tolist())
 
     # ------------------------------------------------------------------ mapping
@@ -141,21 +129,21 @@ class ActionToJoints:
             if self.config.hold_arm == arm:
                 out[sl] = self._hold_pose[sl]
                 continue
-            r = clamp_pose_step(previous[sl], target[sl], self.dt, self.config.max_tcp_speed,
-                                self.config.max_tcp_angular_speed)
+            r = clamp_pose_step(previous[sl], target[sl], self.dt, self.config.max_tcp_speed_mps,
+                                self.config.max_tcp_angular_speed_radps)
             out[sl] = r.pose
             speed, clamped = max(speed, r.speed), clamped or r.clamped
         self._keep_separation(out, previous)
         return out, speed, clamped
 
     def _keep_separation(self, pose: np.ndarray, previous: np.ndarray) -> None:
-        """Self-collision guard: push TCP targets closer than ``min_tcp_separation`` apart.
+        """Self-collision guard: push TCP targets closer than ``min_tcp_separation_m`` apart.
 
         The targets move along the line between the two TCPs (each by half the shortfall, or
         the free arm by all of it when the other is held) so that
         ``||p_right - p_left|| = d_min``; orientations are kept. Modifies ``pose`` in place.
         """
-        d_min = self.config.min_tcp_separation
+        d_min = self.config.min_tcp_separation_m
         if d_min is None:
             return
         d = pose[7:10] - pose[0:3]
@@ -221,7 +209,7 @@ class ActionToJoints:
             sl = self.kin.arm_slice(self.config.hold_arm)
             q_init[sl] = self._hold_q[sl]
         ik = self.kin.solve_ik(targets, q_init)
-        tol_p, tol_r = self.config.ik_position_tolerance, self.config.ik_rotation_tolerance
+        tol_p, tol_r = self.config.ik_position_tolerance_m, self.config.ik_rotation_tolerance_rad
         if not ik.success and (ik.position_error_m > tol_p or ik.rotation_error_rad > tol_r):
             raise _fault(FaultKind.IK_FAILURE,
                          f"IK did not reach the target of the {', '.join(ik.failed_arms) or 'targeted'} arm: "
@@ -241,8 +229,8 @@ class ActionToJoints:
                 next_pose = None
         dq = self._feed_forward(q, pose, next_pose)
         self._prev_pose, self._prev_q = pose, q
-        return JointTarget(q=q, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed=speed, clamped=clamped,
-                           ik_position_error=ik.position_error_m, ik_rotation_error=ik.rotation_error_rad)
+        return JointTarget(q=q, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed_mps=speed, clamped=clamped,
+                           ik_position_error_m=ik.position_error_m, ik_rotation_error_rad=ik.rotation_error_rad)
 
     def _map_joint(self, a: np.ndarray, nxt: np.ndarray | None, grip: np.ndarray) -> JointTarget:
         q_t = np.clip(a[:14], self.lower, self.upper)
@@ -253,17 +241,17 @@ class ActionToJoints:
         pose = self.kin.ee_pose(q_t)
         speed = max(float(np.linalg.norm(pose[7 * i:7 * i + 3] - prev_pose[7 * i:7 * i + 3])) / self.dt
                     for i in range(2))
-        clamped = speed > self.config.max_tcp_speed
+        clamped = speed > self.config.max_tcp_speed_mps
         if clamped:  # scale the joint step; the TCP displacement is near-linear in it, so iterate a few times
-            step, scale = q_t - prev_q, self.config.max_tcp_speed / speed
+            step, scale = q_t - prev_q, self.config.max_tcp_speed_mps / speed
             for _ in range(6):
                 q_t = prev_q + step * scale
                 pose = self.kin.ee_pose(q_t)
                 v = max(float(np.linalg.norm(pose[7 * i:7 * i + 3] - prev_pose[7 * i:7 * i + 3])) / self.dt
                         for i in range(2))
-                if v <= self.config.max_tcp_speed * (1 + 1e-6):
+                if v <= self.config.max_tcp_speed_mps * (1 + 1e-6):
                     break
-                scale *= self.config.max_tcp_speed / v * 0.999
+                scale *= self.config.max_tcp_speed_mps / v * 0.999
         self._check_workspace(pose)
         dq = np.zeros(14)
         if nxt is not None:
@@ -271,10 +259,10 @@ class ActionToJoints:
             dq = dq / self.dt
             v_next = max(float(np.linalg.norm(self.kin.ee_pose(q_t + dq * self.dt)[7 * i:7 * i + 3]
                                               - pose[7 * i:7 * i + 3])) / self.dt for i in range(2))
-            if v_next > self.config.max_tcp_speed:
-                dq *= self.config.max_tcp_speed / v_next
+            if v_next > self.config.max_tcp_speed_mps:
+                dq *= self.config.max_tcp_speed_mps / v_next
         self._prev_pose, self._prev_q = pose, q_t
-        return JointTarget(q=q_t, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed=speed, clamped=clamped)
+        return JointTarget(q=q_t, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed_mps=speed, clamped=clamped)
 
     def hold_current(self, q: np.ndarray) -> None:
         """After a stall or a stop: the next step is clamped from ``q`` (14,) [rad] (the streamed state)."""

@@ -33,7 +33,7 @@ import numpy as np
 from vitac.runtime.control.inference import InferenceExecutor, InferenceRequest, InferenceResult, run_policy
 from vitac.runtime.errors import ConfigError
 from vitac.runtime.policy_base import Policy, PolicyOutput
-from vitac.runtime.transforms import canonical_quaternion
+from vitac.runtime.transforms import align_quaternion_signs, canonical_quaternion
 
 __all__ = ["Chunk", "StepAction", "ChunkRunner"]
 
@@ -259,8 +259,7 @@ class ChunkRunner:
         if acts.shape[1] == 16:  # keep averaged quaternions consistent in sign before summing
             for off in (3, 10):
                 q = acts[:, off:off + 4]
-                ref = q[-1]
-                q = np.where((q @ ref)[:, None] < 0, -q, q)
+                q = align_quaternion_signs(q, q[-1])
                 qa = (w[:, None] * q).sum(axis=0)
                 if np.linalg.norm(qa) > 1e-9 and np.all(np.isfinite(qa)):
                     a[off:off + 4] = canonical_quaternion(qa)

@@ -21,7 +21,7 @@ Defaults and how they were chosen:
   demonstrations' slowest mean speed (40 mm/s); 60 s leaves room for real objects several
   times longer and for slow, hesitant policies, and still ends a policy that has stalled
   without predicting completion. Per-trace override: ``TraceParams.max_duration_s``.
-- ``max_tcp_speed = 0.4`` m/s: the paper's follower limit (section IV-B, robot side: "EE velocity
+- ``max_tcp_speed_mps = 0.4`` m/s: the paper's follower limit (section IV-B, robot side: "EE velocity
   limited to 400 mm/s"). The rotation limit (1.5 rad/s) is ours: fast enough for every
   re-orientation the tactile servo needs, slow enough that a wild quaternion cannot whip
   the wrist.
@@ -38,7 +38,7 @@ Defaults and how they were chosen:
 """
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -68,24 +68,24 @@ class ControllerConfig(ConfigModel):
         completion_threshold: predicted completion ``Î`` that counts as done, in [0, 1].
         completion_steps: consecutive policy steps at or above the threshold to stop.
         max_duration_s: longest run before a controlled stop [s].
-        max_tcp_speed: TCP translation speed limit [m/s] (paper IV-B: 0.4).
-        max_tcp_angular_speed: TCP rotation speed limit [rad/s].
+        max_tcp_speed_mps: TCP translation speed limit [m/s] (paper IV-B: 0.4).
+        max_tcp_angular_speed_radps: TCP rotation speed limit [rad/s].
         hold_arm: an arm kept still at its start posture whatever the policy says (the
             holding arm); None = execute both arms' poses as the paper does.
         gripper_mode: ``hold`` keeps the start grasp (tracing never opens the fingers);
             ``policy`` executes the predicted openings.
-        ik_position_tolerance: IK residual accepted [m].
-        ik_rotation_tolerance: IK residual accepted [rad].
-        joint_limit_margin: targets are kept this far inside the joint limits [rad].
+        ik_position_tolerance_m: IK residual accepted [m].
+        ik_rotation_tolerance_rad: IK residual accepted [rad].
+        joint_limit_margin_rad: targets are kept this far inside the joint limits [rad].
         velocity_scale: fraction of the description's joint velocity limits Ruckig may use.
-        max_joint_acceleration: Ruckig acceleration limit per joint [rad/s^2].
-        max_joint_jerk: Ruckig jerk limit per joint [rad/s^3].
-        min_tcp_separation: self-collision guard: TCP targets closer than this are pushed
+        max_joint_acceleration_radps2: Ruckig acceleration limit per joint [rad/s^2].
+        max_joint_jerk_radps3: Ruckig jerk limit per joint [rad/s^3].
+        min_tcp_separation_m: self-collision guard: TCP targets closer than this are pushed
             apart along the line between them [m]; None = off. YuMi's gripper bodies touch at
             about 45 mm between TCPs (the simulator's collision distance), so 0.05 m leaves
             5 mm; the tracing start pinches the object ~60 mm from the holding gripper.
-        workspace_min: lower corner of the allowed TCP box in the robot base frame [m].
-        workspace_max: upper corner of the allowed TCP box [m].
+        workspace_min_m: lower corner of the allowed TCP box in the robot base frame [m].
+        workspace_max_m: upper corner of the allowed TCP box [m].
         contact_lost_frames: consecutive tactile frames without contact that fault.
         stale_timeout_s: a camera frame older than this faults [s].
         frozen_frames: consecutive byte-identical frames of a stream that fault.
@@ -118,6 +118,13 @@ class ControllerConfig(ConfigModel):
             with onnxruntime's ``intra_op_threads = 1`` the model then runs on "the other core".
     """
 
+    renamed_fields: ClassVar[dict[str, str]] = {
+        "max_tcp_speed": "max_tcp_speed_mps", "max_tcp_angular_speed": "max_tcp_angular_speed_radps",
+        "ik_position_tolerance": "ik_position_tolerance_m", "ik_rotation_tolerance": "ik_rotation_tolerance_rad",
+        "joint_limit_margin": "joint_limit_margin_rad", "max_joint_acceleration": "max_joint_acceleration_radps2",
+        "max_joint_jerk": "max_joint_jerk_radps3", "min_tcp_separation": "min_tcp_separation_m",
+        "workspace_min": "workspace_min_m", "workspace_max": "workspace_max_m"}
+
     servo_rate_hz: float = Field(250.0, gt=0.0, le=2000.0)
     policy_rate_hz: float | None = Field(None, gt=0.0, le=500.0)
     inference_mode: Literal["async", "sync"] = "async"
@@ -129,19 +136,19 @@ class ControllerConfig(ConfigModel):
     completion_threshold: float = Field(0.985, gt=0.0, le=1.0)
     completion_steps: int = Field(3, ge=1)
     max_duration_s: float = Field(60.0, gt=0.0)
-    max_tcp_speed: float = Field(0.4, gt=0.0, le=1.5)
-    max_tcp_angular_speed: float = Field(1.5, gt=0.0, le=10.0)
+    max_tcp_speed_mps: float = Field(0.4, gt=0.0, le=1.5)
+    max_tcp_angular_speed_radps: float = Field(1.5, gt=0.0, le=10.0)
     hold_arm: Literal["left", "right"] | None = None
     gripper_mode: Literal["hold", "policy"] = "hold"
-    ik_position_tolerance: float = Field(0.003, gt=0.0)
-    ik_rotation_tolerance: float = Field(0.03, gt=0.0)
-    joint_limit_margin: float = Field(0.01, ge=0.0)
+    ik_position_tolerance_m: float = Field(0.003, gt=0.0)
+    ik_rotation_tolerance_rad: float = Field(0.03, gt=0.0)
+    joint_limit_margin_rad: float = Field(0.01, ge=0.0)
     velocity_scale: float = Field(0.6, gt=0.0, le=1.0)
-    max_joint_acceleration: float = Field(8.0, gt=0.0)
-    max_joint_jerk: float = Field(80.0, gt=0.0)
-    min_tcp_separation: float | None = Field(0.05, gt=0.0)
-    workspace_min: tuple[float, float, float] = (0.05, -0.6, 0.0)
-    workspace_max: tuple[float, float, float] = (0.8, 0.6, 0.7)
+    max_joint_acceleration_radps2: float = Field(8.0, gt=0.0)
+    max_joint_jerk_radps3: float = Field(80.0, gt=0.0)
+    min_tcp_separation_m: float | None = Field(0.05, gt=0.0)
+    workspace_min_m: tuple[float, float, float] = (0.05, -0.6, 0.0)
+    workspace_max_m: tuple[float, float, float] = (0.8, 0.6, 0.7)
     contact_lost_frames: int = Field(10, ge=1)
     stale_timeout_s: float = Field(0.2, gt=0.0)
     frozen_frames: int = Field(30, ge=2)
@@ -161,8 +168,8 @@ class ControllerConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _check(self) -> "ControllerConfig":
-        if any(lo >= hi for lo, hi in zip(self.workspace_min, self.workspace_max)):
-            raise ValueError(f"workspace_min {self.workspace_min} must be below workspace_max {self.workspace_max}")
+        if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m)):
+            raise ValueError(f"workspace_min_m {self.workspace_min_m} must be below workspace_max_m {self.workspace_max_m}")
         if self.manipulability_floor_ratio >= self.manipulability_lambda_w:
             raise ValueError(f"manipulability_floor_ratio {self.manipulability_floor_ratio} must be below "
                              f"manipulability_lambda_w {self.manipulability_lambda_w}")

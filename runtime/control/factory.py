@@ -161,7 +161,7 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
     if cfg.servo_process and cfg.inference_mode == "async":
         # the servo process owns the EGM sockets; the plant reads its feedback (ServoRobot)
         from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
-        from vitac.runtime.control.tracing_run import streamer_limits
+        from vitac.runtime.control.streaming import streamer_limits
 
         if cfg.gripper_mode != "hold":
             raise ConfigError("controller.gripper_mode", cfg.gripper_mode,

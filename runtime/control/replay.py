@@ -20,7 +20,7 @@ import numpy as np
 
 from vitac.runtime.errors import InputError
 from vitac.runtime.policy_base import Policy
-from vitac.runtime.transforms import canonical_quaternion
+from vitac.runtime.transforms import canonical_quaternion, quaternion_angle_between
 
 __all__ = ["ReplayReport", "replay_episode"]
 
@@ -63,11 +63,6 @@ def _stats(x: np.ndarray) -> dict[str, float]:
     if x.size == 0:
         return {"mean": float("nan"), "p90": float("nan"), "max": float("nan"), "n": 0}
     return {"mean": float(x.mean()), "p90": float(np.percentile(x, 90)), "max": float(x.max()), "n": int(x.size)}
-
-
-def _quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    qa, qb = canonical_quaternion(a), canonical_quaternion(b)
-    return 2.0 * np.arccos(np.clip(np.abs(np.sum(qa * qb, axis=-1)), 0.0, 1.0))
 
 
 def replay_episode(episode, policy: Policy, every: int = 1, max_frames: int | None = None) -> ReplayReport:
@@ -119,7 +114,9 @@ def replay_episode(episode, policy: Policy, every: int = 1, max_frames: int | No
                 o = 7 * i
                 add(f"{arm}_position_first_m", np.linalg.norm(a_hat[0, o:o + 3] - a_ref[0, o:o + 3]))
                 add(f"{arm}_position_chunk_m", np.linalg.norm(a_hat[:k, o:o + 3] - a_ref[:, o:o + 3], axis=1))
-                add(f"{arm}_rotation_chunk_rad", _quat_angle(a_hat[:k, o + 3:o + 7], a_ref[:, o + 3:o + 7]))
+                q_hat = canonical_quaternion(a_hat[:k, o + 3:o + 7])
+                q_ref = canonical_quaternion(a_ref[:, o + 3:o + 7])
+                add(f"{arm}_rotation_chunk_rad", quaternion_angle_between(q_hat, q_ref))
         else:
             add("joints_first_rad", np.abs(a_hat[0, :14] - a_ref[0, :14]).max())
             add("joints_chunk_rad", np.abs(a_hat[:k, :14] - a_ref[:, :14]).max(axis=1))

@@ -53,7 +53,7 @@ class SafetyMonitor:
         config: thresholds.
         lower: (14,) joint lower limits [rad].
         upper: (14,) joint upper limits [rad].
-        manipulability: a :class:`~vitac.runtime.manipulability.ManipulabilityMonitor`, or None.
+        manipulability: a :class:`~vitac.runtime.kinematics.manipulability.ManipulabilityMonitor`, or None.
         cameras: the stream names to watch.
         joint_limit_tolerance: measured joints may exceed a limit by this much [rad].
     """

@@ -1,4 +1,7 @@
-"""The servo loop in its own process: Ruckig streaming at 250 Hz, free of the controller's GIL.
+"""The servo loop in its own process, parent side: :class:`ServoProcess` and :class:`ServoRobot`.
+
+The child side is :mod:`vitac.runtime.control.servo_child`; the ring both share is
+:mod:`vitac.runtime.control.servo_ring`.
 
 Why a process (issue 6, ``docs/controller.md``): in one Python process the 250 Hz servo
 thread shares the interpreter lock with HDF5 writes, JPEG encoding, contact extraction,
@@ -11,19 +14,16 @@ Protocol (one writer per channel, no locks on the hot path):
 
 - parent → child: the child's stdin as a :class:`multiprocessing.connection.Connection`
   of small pickled tuples, lossless and in order (the child is ``python -m
-  vitac.runtime.control.servo_process``, not a ``multiprocessing`` spawn, so it never
+  vitac.runtime.control.servo_child``, not a ``multiprocessing`` spawn, so it never
   re-imports the caller's ``__main__``):
   ``("reset", q, dq, serial)``, ``("target", q, dq_ff, arrival_s, serial)``,
   ``("stop", serial)``, ``("pause",)``, ``("resume",)``, ``("quit",)``. The child drains it
   at the start of every tick.
-- child → parent: a ring of :data:`RECORD` rows in :mod:`multiprocessing.shared_memory`,
-  one row per servo tick — ``[t, serial, stopping, at_rest, commanded, link_ok,
-  feedback_time, q (n), dq (n), q_measured (n), dq_measured (n)]`` with ``t`` the
-  ``time.perf_counter`` time the command was produced (``CLOCK_MONOTONIC``, the same clock
-  in both processes on Linux) and ``serial`` the last parent message applied — and a tick
-  counter written after the row. The parent reads every row it has not seen
-  (:meth:`ServoProcess.read_new`); with a ring of 4096 rows (16 s) it can fall behind by
-  seconds without losing one.
+- child → parent: a ring of rows in :mod:`multiprocessing.shared_memory`, one row per servo
+  tick (:mod:`~vitac.runtime.control.servo_ring`: command time, serial of the last message
+  applied, q, dq, the robot's feedback) and a tick counter written after the row. The
+  parent reads every row it has not seen (:meth:`ServoProcess.read_new`); with a ring of
+  4096 rows (16 s) it can fall behind by seconds without losing one.
 
 Who sends the commands:
 
@@ -41,8 +41,6 @@ Either way the deadline bookkeeping uses the child's timestamps.
 """
 from __future__ import annotations
 
-import dataclasses
-import gc
 import os
 import subprocess
 import sys
@@ -53,188 +51,12 @@ from typing import Any
 
 import numpy as np
 
+from vitac.runtime.control.servo_ring import RING_ROWS, ServoRecord, read_row, ring_arrays, ring_bytes
 from vitac.runtime.control.streaming import StreamState, finite_vector
 from vitac.runtime.errors import ControllerError
 from vitac.runtime.robot import Robot, RobotState
 
 __all__ = ["ServoProcess", "ServoRecord", "ServoRobot", "RING_ROWS"]
-
-#: rows in the shared ring (16 s at 250 Hz)
-RING_ROWS = 4096
-#: columns before the joint vectors: time, serial, stopping, at_rest, commanded, link_ok, feedback time
-_HEAD = 7
-
-
-@dataclasses.dataclass(frozen=True)
-class ServoRecord:
-    """One servo tick as the child produced it.
-
-    Attributes:
-        time: ``perf_counter`` time the command was produced [s].
-        serial: serial of the last parent message the child had applied.
-        stopping: the stream was decelerating to rest.
-        at_rest: streamed velocity and acceleration were zero.
-        position: (n,) command [rad].
-        velocity: (n,) command [rad/s].
-        commanded: the child sent (or produced) a command in this row (False while paused).
-        link_ok: the child's robot link was up (always True without a robot).
-        feedback_time: ``time.monotonic`` of the newest robot feedback [s] (NaN without a robot).
-        measured_position: (n,) robot feedback [rad] (NaN without a robot).
-        measured_velocity: (n,) [rad/s] (NaN without a robot).
-    """
-
-    time: float
-    serial: int
-    stopping: bool
-    at_rest: bool
-    position: np.ndarray
-    velocity: np.ndarray
-    commanded: bool = True
-    link_ok: bool = True
-    feedback_time: float = float("nan")
-    measured_position: np.ndarray | None = None
-    measured_velocity: np.ndarray | None = None
-
-
-def _child_robot(spec: dict[str, Any] | None):
-    """The robot the child commands itself, connected (None: the parent forwards the rows)."""
-    if not spec:
-        return None
-    if spec.get("kind") != "egm":
-        raise ControllerError(f"servo process: unknown robot kind {spec.get('kind')!r} (expected 'egm')")
-    from vitac.runtime.robots.egm import EgmConfig, EgmRobot
-
-    robot = EgmRobot(EgmConfig(**spec["config"]), np.asarray(spec["lower"]), np.asarray(spec["upper"]))
-    robot.connect()
-    return robot
-
-
-def _lock_memory() -> bool:
-    """``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault (and no reclaim behind one) in the loop."""
-    try:
-        import ctypes
-        import ctypes.util
-
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        return libc.mlockall(1 | 2) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[str, Any]) -> None:
-    """The child: drain messages, one Ruckig update, one ring row, sleep to the next deadline."""
-    gc.disable()
-    info: dict[str, Any] = {"pid": os.getpid(), "pinned": False, "sched_fifo": False, "memory_locked": False}
-    if spec.get("cpus") and hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, set(spec["cpus"]))
-            info["pinned"] = True
-        except OSError:
-            pass
-    if spec.get("priority") and hasattr(os, "sched_setscheduler"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(spec["priority"])))
-            info["sched_fifo"] = True
-        except (OSError, PermissionError):
-            pass  # no CAP_SYS_NICE: normal priority (reported to the parent)
-    from vitac.runtime.control.streaming import JointStreamer
-
-    n, rows = int(spec["n"]), int(spec["rows"])
-    try:
-        robot = _child_robot(spec.get("robot"))
-    except Exception as exc:
-        reply.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
-    shm = shared_memory.SharedMemory(name=shm_name)
-    try:  # the parent owns the segment: keep this process's resource tracker from unlinking it
-        from multiprocessing import resource_tracker
-        resource_tracker.unregister(shm._name, "shared_memory")
-    except Exception:
-        pass
-    try:
-        counter = np.ndarray((1,), dtype=np.int64, buffer=shm.buf, offset=0)
-        ring = np.ndarray((rows, _HEAD + 4 * n), dtype=np.float64, buffer=shm.buf, offset=8)
-        streamer = JointStreamer(spec["period"], spec["max_velocity"], spec["max_acceleration"],
-                                 spec["max_jerk"], spec["lower"], spec["upper"], spec["hold_after_s"])
-        ring[:] = 0.0                      # touch every page of the ring now, not in the loop
-        info["memory_locked"] = _lock_memory()
-        period, serial, active, index = float(spec["period"]), 0, False, 0
-        nan = np.full(n, np.nan)
-        reply.send(("ready", info))
-        next_tick = time.perf_counter()
-        while True:
-            if not active and robot is None:
-                if not conn.poll(0.05):
-                    if os.getppid() == 1:
-                        return  # the parent died
-                    continue
-            while conn.poll():
-                msg = conn.recv()
-                kind = msg[0]
-                if kind == "quit":
-                    return
-                if kind == "pause":
-                    active = False
-                elif kind == "resume":
-                    active, next_tick = True, time.perf_counter()
-                elif kind == "reset":
-                    streamer.reset(msg[1], msg[2])
-                    serial = msg[3]
-                elif kind == "target":
-                    streamer.set_target(msg[1], msg[2], arrival_s=msg[3])
-                    serial = msg[4]
-                elif kind == "stop":
-                    streamer.stop()
-                    serial = msg[1]
-            link_ok, fb_time, q_meas, dq_meas = True, np.nan, nan, nan
-            if robot is not None:
-                state = robot.read_state()
-                link_ok, fb_time = bool(state.connected), float(state.timestamp)
-                q_meas, dq_meas = state.joint_positions, state.joint_velocities
-            if active:
-                sample = streamer.update()
-                q_cmd, dq_cmd = sample.position, sample.velocity
-                if robot is not None:
-                    try:
-                        robot.command_joints(q_cmd, dq_cmd)
-                    except Exception:
-                        link_ok = False  # the parent faults on the row; the robot's own timeout stops it
-            else:
-                q_cmd, dq_cmd = streamer.position, np.zeros(n)
-            now = time.perf_counter()
-            row = ring[index % rows]
-            row[:_HEAD] = (now, serial, streamer.stopping, streamer.at_rest, active, link_ok, fb_time)
-            row[_HEAD:_HEAD + n] = q_cmd
-            row[_HEAD + n:_HEAD + 2 * n] = dq_cmd
-            row[_HEAD + 2 * n:_HEAD + 3 * n] = q_meas
-            row[_HEAD + 3 * n:] = dq_meas
-            index += 1
-            counter[0] = index  # written after the row: a reader never sees a half-written row
-            next_tick += period
-            delay = next_tick - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -period:
-                next_tick = time.perf_counter()  # fell behind: re-anchor (the parent counts the gap)
-    except (EOFError, BrokenPipeError, KeyboardInterrupt):
-        return
-    finally:
-        shm.close()
-        if robot is not None:
-            robot.close()
-
-
-def main() -> int:
-    """Child entry point: the spec arrives as the first message on stdin."""
-    conn, reply = Connection(os.dup(0), writable=False), Connection(os.dup(1), readable=False)
-    sys.stdout = sys.stderr  # fd 1 carries the reply channel; nothing else may print there
-    try:
-        shm_name, spec = conn.recv()
-    except EOFError:
-        return 1
-    _servo_main(conn, reply, shm_name, spec)
-    return 0
-
 
 class ServoProcess(StreamState):
     """Parent side: a :class:`~vitac.runtime.control.streaming.JointStreamer` in a child process.
@@ -278,14 +100,12 @@ class ServoProcess(StreamState):
                 "upper": self.upper, "hold_after_s": float(hold_after_s), "cpus": cpus, "priority": priority,
                 "robot": robot}
         self.owns_robot = robot is not None
-        width = _HEAD + 4 * self.n
-        self._shm = shared_memory.SharedMemory(create=True, size=8 + RING_ROWS * width * 8)
-        self._counter = np.ndarray((1,), dtype=np.int64, buffer=self._shm.buf, offset=0)
+        self._shm = shared_memory.SharedMemory(create=True, size=ring_bytes(self.n))
+        self._counter, self._ring = ring_arrays(self._shm.buf, self.n)
         self._counter[0] = 0
-        self._ring = np.ndarray((RING_ROWS, width), dtype=np.float64, buffer=self._shm.buf, offset=8)
         self._ring[:] = 0.0  # allocate the shared pages before the child's loop first writes them
         # a fresh interpreter, not a fork: forking a process that runs threads is unsafe
-        self._proc = subprocess.Popen([sys.executable, "-m", "vitac.runtime.control.servo_process"],
+        self._proc = subprocess.Popen([sys.executable, "-m", "vitac.runtime.control.servo_child"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
         self._conn = Connection(os.dup(self._proc.stdin.fileno()), readable=False)
         self._reply = Connection(os.dup(self._proc.stdout.fileno()), writable=False)
@@ -392,10 +212,7 @@ class ServoProcess(StreamState):
         return out
 
     def _record(self, r: np.ndarray) -> ServoRecord:
-        n = self.n
-        return ServoRecord(float(r[0]), int(r[1]), bool(r[2]), bool(r[3]), r[_HEAD:_HEAD + n],
-                           r[_HEAD + n:_HEAD + 2 * n], bool(r[4]), bool(r[5]), float(r[6]),
-                           r[_HEAD + 2 * n:_HEAD + 3 * n], r[_HEAD + 3 * n:])
+        return read_row(r, self.n)
 
     def latest(self) -> ServoRecord | None:
         """The newest row, whether or not :meth:`read_new` has consumed it (None before the first)."""
@@ -493,7 +310,3 @@ class ServoRobot(Robot):
 
     def close(self) -> None:
         self.servo.close()
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -14,9 +14,9 @@ import dataclasses
 import numpy as np
 
 from vitac.runtime.errors import InputError, describe_array
-from vitac.runtime.transforms import canonical_quaternion
+from vitac.runtime.transforms import canonical_quaternion, quaternion_angle_between, slerp
 
-__all__ = ["ClampResult", "slerp", "clamp_pose_step"]
+__all__ = ["ClampResult", "clamp_pose_step"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,23 +34,6 @@ class ClampResult:
     speed: float
     angular_speed: float
     clamped: bool
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, fraction: float) -> np.ndarray:
-    """Spherical interpolation between unit quaternions ``(qw, qx, qy, qz)``, shortest arc."""
-    q0, q1 = canonical_quaternion(q0), canonical_quaternion(q1)
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        return canonical_quaternion(q0 + fraction * (q1 - q0))
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    s = np.sin(theta)
-    return canonical_quaternion((np.sin((1.0 - fraction) * theta) * q0 + np.sin(fraction * theta) * q1) / s)
-
-
-def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
-    return float(2.0 * np.arccos(np.clip(abs(float(np.dot(q0, q1))), 0.0, 1.0)))
 
 
 def clamp_pose_step(previous: np.ndarray, target: np.ndarray, dt: float, max_speed: float = 0.4,
@@ -77,7 +60,7 @@ def clamp_pose_step(previous: np.ndarray, target: np.ndarray, dt: float, max_spe
     q0, q1 = canonical_quaternion(previous[3:]), canonical_quaternion(target[3:])
     delta = target[:3] - previous[:3]
     distance = float(np.linalg.norm(delta))
-    angle = _angle(q0, q1)
+    angle = float(quaternion_angle_between(q0, q1))
     f_lin = min(1.0, max_speed * dt / distance) if distance > 0.0 else 1.0
     f_rot = min(1.0, max_angular_speed * dt / angle) if angle > 0.0 else 1.0
     # Each component is shortened on its own: a fast rotation does not slow the translation.

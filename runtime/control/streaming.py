@@ -15,13 +15,18 @@ velocity interface, target velocity 0) rather than extrapolating the feed-forwar
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import ruckig
 
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
-__all__ = ["StreamSample", "StreamState", "JointStreamer", "finite_vector"]
+if TYPE_CHECKING:  # the servo process's child imports this module: keep it light
+    from vitac.runtime.control.config import ControllerConfig
+    from vitac.runtime.kinematics import YumiKinematics
+
+__all__ = ["StreamSample", "StreamState", "JointStreamer", "finite_vector", "streamer_limits"]
 
 
 def finite_vector(name: str, x, n: int) -> np.ndarray:
@@ -193,3 +198,13 @@ class JointStreamer(StreamState):
     def at_rest(self) -> bool:
         """True when the streamed velocity and acceleration are (numerically) zero."""
         return bool(np.all(np.abs(self._velocity) < 1e-6) and np.all(np.abs(self._acceleration) < 1e-4))
+
+
+def streamer_limits(kinematics: "YumiKinematics", config: "ControllerConfig") -> dict[str, Any]:
+    """The streamer's limits (keyword arguments of :class:`JointStreamer` and the servo process):
+    the robot description's joint speeds scaled by ``velocity_scale``, the config's
+    acceleration and jerk, and the joint limits less ``joint_limit_margin_rad``."""
+    margin = config.joint_limit_margin_rad
+    return {"period": config.servo_period, "max_velocity": kinematics.velocity_limit * config.velocity_scale,
+            "max_acceleration": config.max_joint_acceleration_radps2, "max_jerk": config.max_joint_jerk_radps3,
+            "lower": kinematics.lower + margin, "upper": kinematics.upper - margin}

@@ -5,20 +5,21 @@ machine (:mod:`vitac.runtime.control.states`); each :meth:`~TracingController.st
 one :class:`~vitac.runtime.control.tracing_run.TracingRun` to a controlled stop and records it
 as an episode file in :attr:`~TracingController.episodes_dir`.
 
-Clock modes:
+Clock modes (the thread schedules are :mod:`vitac.runtime.control.schedules`):
 
 - **simulated clock** (``realtime=False``, simulator only): one thread steps the loop as
-  fast as it can; the servo tick advances the simulator one period, a policy step runs
-  whenever the simulated time reaches it, and inference latency is modelled
-  (``sim_inference_latency_s``, or the measured wall time of each call). Deterministic for a
-  seed and a modelled latency; used by tests, ``vitac trace`` and evaluation.
-- **real time** (``realtime=True``): a servo thread paced on ``time.perf_counter`` deadlines
-  at the servo rate streams Ruckig samples; a step thread runs the policy steps at the
-  policy rate; inference runs on its own thread (:class:`ThreadedExecutor`). The process's
-  GIL switch interval is lowered to 0.5 ms while a run is active so the servo thread gets
-  the interpreter within a fraction of its period. ``inference_mode="sync"`` runs
-  everything in one paced thread (the synchronous comparison: the loop stalls for one
-  inference at every chunk boundary).
+  fast as it can; inference latency is modelled (``sim_inference_latency_s``, or the
+  measured wall time of each call). Deterministic for a seed and a modelled latency; used
+  by tests, ``vitac trace`` and evaluation.
+- **real time** (``realtime=True``): a servo thread (or, with ``servo_process``, a child
+  process) streams Ruckig samples at the servo rate, a step thread runs the policy steps,
+  inference runs on its own thread (:class:`ThreadedExecutor`); ``inference_mode="sync"``
+  runs everything in one paced thread (the synchronous comparison).
+
+Each run's actions come from a :class:`~vitac.runtime.control.policy_source.PolicySource`
+(the loaded policy behind the action-source interface); its steps are recorded by an
+:class:`~vitac.runtime.control.episode_recorder.EpisodeRecorder` and published on the
+event bus.
 
 ``start`` refuses (:class:`StartRefused`, with ``.reason`` and ``.state``) while a run is
 active, while a fault is latched, without a model, and without tactile contact.
@@ -27,31 +28,32 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
-import os
 import re
-import sys
 import threading
-import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vitac.runtime.control.action_source import ActionSource
 from vitac.runtime.control.config import ControllerConfig, TraceParams
+from vitac.runtime.control.episode_recorder import EpisodeRecorder
 from vitac.runtime.control.events import EventBus, EventSubscription
-from vitac.runtime.control.inference import LockstepExecutor, ThreadedExecutor, pin_thread
+from vitac.runtime.control.inference import LockstepExecutor, ThreadedExecutor
 from vitac.runtime.control.plant import Plant
-from vitac.runtime.control.states import ControllerState, ControllerStatus, Fault, FaultKind, StartRefused
-from vitac.runtime.control.tracing_run import RunSummary, TracingRun
+from vitac.runtime.control.policy_source import PolicySource
+from vitac.runtime.control.schedules import RunSchedule
+from vitac.runtime.control.states import ControllerState, ControllerStatus, Fault, StartRefused
+from vitac.runtime.control.step_record import RunPhase, RunSummary
+from vitac.runtime.control.subscribers import EventStream, RunSubscriber
+from vitac.runtime.control.tracing_run import TracingRun
 from vitac.runtime.errors import ConfigError
 from vitac.runtime.policy_base import Policy
 
 __all__ = ["TracingController"]
 
 log = logging.getLogger(__name__)
-
-_SWITCH_INTERVAL_S = 0.0005
-
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", text).strip("-.")[:40] or "run"
@@ -103,7 +105,7 @@ class TracingController:
         self._state = ControllerState.IDLE
         self._fault: Fault | None = None
         self._run: TracingRun | None = None
-        self._threads: list[threading.Thread] = []
+        self._schedule: RunSchedule | None = None
         self._done = threading.Event()
         self._done.set()
         self.last_summary: RunSummary | None = None
@@ -116,13 +118,16 @@ class TracingController:
             raise ConfigError("controller.gripper_mode", self.config.gripper_mode,
                               "'hold' when the servo process owns the robot link (no RWS calls in the servo loop)")
         self._closed = False
-        self._old_switch: float | None = None
 
     # ------------------------------------------------------------------ helpers
     def _set_reference(self) -> None:
         ref = self.plant.tactile_reference()
         if ref is not None and hasattr(self.extractor, "set_reference"):
             self.extractor.set_reference(ref)
+
+    def _policy_rate_hz(self, source_fps: float) -> float:
+        """The run's policy rate: the config's, else the source's [Hz]."""
+        return float(self.config.policy_rate_hz or source_fps)
 
     def _preprocessing(self) -> dict:
         return dict(getattr(self.policy, "preprocessing", None) or {})
@@ -154,7 +159,7 @@ class TracingController:
             return self._servo
         if self._servo is None or not self._servo.alive:
             from vitac.runtime.control.servo_process import ServoProcess
-            from vitac.runtime.control.tracing_run import streamer_limits
+            from vitac.runtime.control.streaming import streamer_limits
 
             self._servo = ServoProcess(**streamer_limits(self.kin, self.config), cpus=self.config.servo_cpus,
                                        priority=self.config.servo_priority)
@@ -177,8 +182,18 @@ class TracingController:
         self.bus.publish("state", state=state.value, **data)
 
     # ------------------------------------------------------------------ API
-    def start(self, params: TraceParams | None = None) -> str:
+    def start(self, params: TraceParams | None = None, source: ActionSource | None = None,
+              subscribers: Sequence[RunSubscriber] = ()) -> str:
         """Start one trace; returns the episode id.
+
+        Args:
+            params: per-trace overrides.
+            source: where this run's actions come from; None = the loaded policy
+                (:class:`~vitac.runtime.control.policy_source.PolicySource`). Any other
+                source (a teleoperation leader, a scripted one) runs through the same
+                clamp -> IK -> Ruckig -> robot path under the same safety checks.
+            subscribers: further watchers of this run's step records and events (after the
+                event stream, the recorder, the telemetry and the truth tracker).
 
         Raises:
             StartRefused: already running or stopping, a fault latched, no model, or no
@@ -194,7 +209,7 @@ class TracingController:
                 f = self._fault
                 raise StartRefused(f"a fault is latched ({f.kind.value}: {f.message}); call reset_fault() first",
                                    self._state)
-            if self.policy is None:
+            if source is None and self.policy is None:
                 raise StartRefused("no model loaded", self._state)
             seed = self.seed + self._runs_started
             self.plant.begin(seed, params.object_label)
@@ -209,35 +224,44 @@ class TracingController:
             servo = self._servo_for_run()  # before the episode file: a refusal leaves nothing behind
             self._runs_started += 1
             episode_id = self._episode_id(label)
-            writer = self._writer(episode_id, label, params, seed) if self.config.record else None
-            run = TracingRun(episode_id=episode_id, plant=self.plant, policy=self.policy, kinematics=self.kin,
-                             config=self.config, params=params, executor=self._executor_for_run(),
-                             extractor=self.extractor, preprocessing=self._preprocessing(),
-                             manipulability=self.manipulability, bus=self.bus, writer=writer,
-                             lockstep=not self.realtime, servo=servo)
+            executor = None
+            if source is None:
+                executor = self._executor_for_run()
+                source = PolicySource(self.policy, self.config, self._policy_rate_hz(self.policy.fps), executor,
+                                      self._preprocessing())
+            writer = self._writer(episode_id, label, params, seed, source) if self.config.record else None
+            recorder = (None if writer is None
+                        else EpisodeRecorder(writer, self.kin, source.state_space, episode_id))
+            run = TracingRun(episode_id=episode_id, plant=self.plant, source=source, kinematics=self.kin,
+                             config=self.config, params=params, extractor=self.extractor,
+                             manipulability=self.manipulability, events=EventStream(self.bus, episode_id),
+                             recorder=recorder, lockstep=not self.realtime, servo=servo,
+                             subscribers=subscribers)
             self._run = run
             self._done.clear()
             self._state = ControllerState.RUNNING
-            self._threads = self._spawn(run)
+            self._schedule = RunSchedule(run, self.config, self.realtime,
+                                         executor if isinstance(executor, ThreadedExecutor) else None, self._finish)
+            self._schedule.start()
         return episode_id
 
-    def _writer(self, episode_id: str, label: str, params: TraceParams, seed: int):
+    def _writer(self, episode_id: str, label: str, params: TraceParams, seed: int, source: ActionSource):
         from vitac.runtime.episode import EpisodeMeta, EpisodeWriter
 
         extra: dict[str, Any] = {"controller": self.config.model_dump(mode="json"),
                                  "params": params.model_dump(mode="json"), "episode_id": episode_id,
-                                 "source": "deployment"}
+                                 "source": "deployment", "action_source": source.name}
         meta_model = self.model_metadata()
-        if meta_model is not None:
+        if meta_model is not None and isinstance(source, PolicySource):
             extra["model"] = {k: meta_model.get(k) for k in ("schema", "fingerprint", "code_version", "chunk_size")
                               if k in meta_model}
         if self.plant.sim:
             env = getattr(self.plant, "env", None)
             if env is not None and hasattr(env, "describe"):
                 extra["sim"] = env.describe()
-        meta = EpisodeMeta(fps=float(self.config.policy_rate_hz or self.policy.fps), sim=self.plant.sim,
+        meta = EpisodeMeta(fps=self._policy_rate_hz(source.fps), sim=self.plant.sim,
                            object=label, object_kind=self.plant.object_kind, robot="yumi",
-                           state_space=self.policy.state_space, notes=f"vitac trace seed={seed}", extra=extra)
+                           state_space=source.state_space, notes=f"vitac trace seed={seed}", extra=extra)
         tactile = ({"codec": "jpeg", "jpeg_quality": 95} if self.config.record_tactile_codec == "jpeg"
                    else {"codec": "png"})
         return EpisodeWriter(self.episodes_dir / f"{episode_id}.hdf5", meta, flush_every=30, tactile=tactile,
@@ -269,14 +293,15 @@ class TracingController:
             return None
         return self.last_summary
 
-    def run_episode(self, params: TraceParams | None = None, timeout: float | None = None) -> RunSummary:
+    def run_episode(self, params: TraceParams | None = None, timeout: float | None = None,
+                    source: ActionSource | None = None, subscribers: Sequence[RunSubscriber] = ()) -> RunSummary:
         """``start`` then ``wait``: one whole trace (blocking).
 
         Raises:
             StartRefused: as :meth:`start`.
             ControllerError: the run did not finish within ``timeout`` [s] (it is stopped).
         """
-        self.start(params)
+        self.start(params, source, subscribers)
         summary = self.wait(timeout)
         if summary is None:
             from vitac.runtime.errors import ControllerError
@@ -292,17 +317,16 @@ class TracingController:
             state, run, fault = self._state, self._run, self._fault
         if run is None:
             return ControllerStatus(state=state, fault=fault)
-        if state == ControllerState.RUNNING and run.phase in ("stopping", "done"):
+        if state == ControllerState.RUNNING and run.phase in (RunPhase.STOPPING, RunPhase.DONE):
             state = ControllerState.STOPPING  # the loop began a stop (completion, fault, max duration)
         if fault is None and run.fault is not None and state == ControllerState.STOPPING:
             fault = run.fault
         tel = run.telemetry
-        servo_hz = tel["servo_hz"]
         return ControllerStatus(
             state=state, episode_id=run.episode_id, step=run.steps_taken, time_s=run.time_s,
-            completion=tel["completion"], contact=dict(tel["contact"]), tcp_speed_mps=float(tel["tcp_speed_mps"]),
-            manipulability=dict(tel["manipulability"]), rates={"policy_hz": tel["policy_hz"], "servo_hz": servo_hz},
-            latencies={"inference_ms": tel["inference_ms"], "e2e_ms": tel["e2e_ms"]}, fault=fault,
+            completion=tel.completion, contact=dict(tel.contact), tcp_speed_mps=float(tel.tcp_speed_mps),
+            manipulability=dict(tel.manipulability), rates={"policy_hz": tel.policy_hz, "servo_hz": run.servo_hz},
+            latencies={"inference_ms": tel.inference_ms, "e2e_ms": run.e2e_ms}, fault=fault,
             stop_reason=run.stop_reason or None)
 
     def subscribe(self) -> EventSubscription:
@@ -345,161 +369,9 @@ class TracingController:
         self.bus.close()
         self.plant.close()
 
-    # ------------------------------------------------------------------ threads
-    def _spawn(self, run: TracingRun) -> list[threading.Thread]:
-        run.stop_requested = False
-        if not self.realtime:
-            targets = [("vitac-lockstep", self._loop_single, (run, False))]
-        elif self.config.inference_mode == "sync":
-            targets = [("vitac-sync-loop", self._loop_single, (run, True))]
-        else:
-            run.servo_started = threading.Event()
-            servo = (("vitac-plant", self._loop_plant, (run,)) if run.remote
-                     else ("vitac-servo", self._loop_servo, (run,)))
-            targets = [servo, ("vitac-steps", self._loop_steps, (run,))]
-        if self.realtime:
-            self._old_switch = sys.getswitchinterval()
-            sys.setswitchinterval(_SWITCH_INTERVAL_S)
-        threads = [threading.Thread(target=fn, args=args, name=name, daemon=True) for name, fn, args in targets]
-        for t in threads:
-            t.start()
-        return threads
-
-    def _check_stop_request(self, run: TracingRun) -> None:
-        if getattr(run, "stop_requested", False) and run.phase in ("priming", "running"):
-            with run.lock:
-                run.request_stop("stop", ControllerState.STOPPED, "stop requested")
-
-    def _begin(self, run: TracingRun) -> bool:
-        try:
-            run.begin()
-            return True
-        except Exception as exc:  # a fault before the first tick: nothing moved
-            fault = getattr(exc, "fault", None) or Fault(FaultKind.INTERNAL, f"{type(exc).__name__}: {exc}")
-            run.trip(fault)
-            run.phase = "done"
-            return False
-
-    def _loop_single(self, run: TracingRun, paced: bool) -> None:
-        """Lockstep (paced=False) or the synchronous real-time loop (paced=True)."""
-        if paced:
-            pin_thread(self.config.servo_cpus)
-        try:
-            if self._begin(run):
-                clock = time.perf_counter if paced else run.plant.now
-                next_tick = time.perf_counter()
-                while not run.done:
-                    self._check_stop_request(run)
-                    if run.policy_due(run.plant.now()):
-                        run.policy_step(run.plant.now())
-                    run.servo_tick(clock())
-                    if paced:
-                        next_tick += run.period
-                        delay = next_tick - time.perf_counter()
-                        if delay > 0:
-                            time.sleep(delay)
-                        elif delay < -run.period:
-                            next_tick = time.perf_counter()
-        except Exception as exc:  # never leave the state machine hanging
-            log.exception("tracing loop crashed")
-            run.trip(Fault(FaultKind.INTERNAL, f"loop crashed: {type(exc).__name__}: {exc}"))
-        finally:
-            self._finish(run)
-
-    def _servo_side(self, run: TracingRun, what: str, loop) -> None:
-        """Begin the run, run ``loop(run)`` until it is done, then finish it (any crash is a fault)."""
-        try:
-            if not self._begin(run):
-                return
-            run.servo_started.set()
-            loop(run)
-        except Exception as exc:
-            log.exception("%s crashed", what)
-            run.trip(Fault(FaultKind.INTERNAL, f"{what} crashed: {type(exc).__name__}: {exc}"))
-            run.phase = "done"
-        finally:
-            run.servo_started.set()
-            for t in self._threads:
-                if t is not threading.current_thread():
-                    t.join(timeout=30.0)
-            self._finish(run)
-
-    def _loop_servo(self, run: TracingRun) -> None:
-        """Real-time servo thread: Ruckig sample and command every period on perf_counter deadlines."""
-        pin_thread(self.config.servo_cpus)
-        self._servo_side(run, "servo thread", self._servo_ticks)
-
-    def _servo_ticks(self, run: TracingRun) -> None:
-        next_tick = time.perf_counter()
-        while not run.done:
-            self._check_stop_request(run)
-            with run.lock:
-                run.servo_tick(time.perf_counter())
-            next_tick += run.period
-            delay = next_tick - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -run.period:
-                next_tick = time.perf_counter()  # fell behind: re-anchor (counted as a miss)
-
-    def _other_cpus(self) -> list[int] | None:
-        """Servo-process mode: every CPU but the servo process's (None when that leaves none)."""
-        if not self.config.servo_cpus or not hasattr(os, "sched_getaffinity"):
-            return None
-        others = sorted(os.sched_getaffinity(0) - set(self.config.servo_cpus))
-        return others or None
-
-    def _loop_plant(self, run: TracingRun) -> None:
-        """Servo-process mode: forward the child's command rows to the robot every ~2 ms."""
-        # Off the servo CPU: on a kernel without PREEMPT_RT a long syscall of this process on
-        # that CPU (an HDF5 write) would delay the servo process's wake-up.
-        pin_thread(self._other_cpus())
-        self._servo_side(run, "plant thread", self._plant_rows)
-
-    def _plant_rows(self, run: TracingRun) -> None:
-        while not run.done:
-            self._check_stop_request(run)
-            rows = run.streamer.read_new()
-            if rows:
-                with run.lock:
-                    run.servo_rows(rows)
-            elif not run.streamer.alive:
-                run.trip(Fault(FaultKind.LINK_LOST, "the servo process died"))
-                run.phase = "done"
-                return
-            time.sleep(0.002)
-
-    def _loop_steps(self, run: TracingRun) -> None:
-        """Real-time step thread: a policy step whenever one is due on the plant clock."""
-        # with the servo process the servo CPU is the child's alone
-        pin_thread(self._other_cpus() if run.remote else self.config.servo_cpus)
-        run.servo_started.wait(30.0)
-        try:
-            while not run.done:
-                now = run.plant.now()
-                if run.phase == "priming":
-                    run.policy_step(now)
-                    if run.phase == "priming" and self._executor is not None:
-                        self._executor.wait(0.05)
-                    continue
-                if run.phase != "running":
-                    time.sleep(0.005)
-                    continue
-                wait = run.next_step_time - now
-                if wait > 0:
-                    time.sleep(min(wait, 0.05))
-                    continue
-                run.policy_step(now)
-        except Exception as exc:
-            log.exception("step thread crashed")
-            with run.lock:
-                run.trip(Fault(FaultKind.INTERNAL, f"step thread crashed: {type(exc).__name__}: {exc}"))
-
     def _finish(self, run: TracingRun) -> None:
-        summary = run.finish()
-        if self._old_switch is not None:
-            sys.setswitchinterval(self._old_switch)
-            self._old_switch = None
+        """The schedule's last call for a run: the state machine takes its summary."""
+        summary = run.summary
         with self._lock:
             self.last_summary = summary
             self._state = summary.state

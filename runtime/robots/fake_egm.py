@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from vitac.runtime.pacer import Pacer
 from vitac.runtime.spaces import ARMS
 
 __all__ = ["FakeEgmController"]
@@ -120,15 +121,10 @@ class FakeEgmController:
                         pass
 
     def _loop(self) -> None:
-        next_t = time.monotonic()
+        pacer = Pacer(self.period, max_lag_s=0.0, clock=time.monotonic)  # late: re-anchor, never a burst
         while self._running:
             self.step()
-            next_t += self.period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = time.monotonic()
+            pacer.wait()
 
     def start(self) -> "FakeEgmController":
         """Start sending feedback at the sample rate from a thread."""

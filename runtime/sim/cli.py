@@ -7,7 +7,7 @@ progress bar; deterministic for a seed.
 
 ``vitac sim expert-eval --objects ... --episodes 100 --seed 0 [--image-size 128] [--json]`` runs the scripted
 expert closed-loop (no files written), classifies each trial with
-:mod:`vitac.runtime.outcome` and prints the paper's outcome table with Wilson 95 % intervals
+:mod:`vitac.runtime.evaluation.outcome` and prints the paper's outcome table with Wilson 95 % intervals
 (``--json``: one JSON document on stdout, ``{"table": ..., "trials": [...], "config": ...}``).
 """
 from __future__ import annotations
@@ -90,7 +90,7 @@ def _sizes(args: argparse.Namespace) -> tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``vitac sim collect`` or ``vitac sim expert-eval``; returns the exit status."""
-    from vitac.runtime.outcome import format_outcome_table, outcome_table
+    from vitac.runtime.evaluation.outcome import format_outcome_table, outcome_table
     from vitac.runtime.sim.collect import collect, evaluate_expert
 
     objects = parse_objects(args.objects)

@@ -24,9 +24,9 @@ at its servo rate (250 Hz), and every 1/30 s:
 
 The episode ends ``hold_s`` after the expert's stop, when the grasp is lost or the robot
 collides, or at ``max_duration_s`` (still holding: early stopping). The outcome is classified
-by :mod:`vitac.runtime.outcome` from the truth (furthest arc reached while holding, final arc,
+by :mod:`vitac.runtime.evaluation.outcome` from the truth (furthest arc reached while holding, final arc,
 where the grasp was lost) and stored in the file, which is then labelled
-(:func:`vitac.runtime.labels.label_episode`, :func:`~vitac.runtime.episode.write_labels`).
+(:func:`vitac.runtime.labeller.label_episode`, :func:`~vitac.runtime.episode.write_labels`).
 
 Gripper convention: the expert commands opening 0 for both grippers (squeeze), the
 simulated fingers stop on the object, so ``/observations/gripper`` reads the object's
@@ -53,7 +53,7 @@ import numpy as np
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.errors import InputError
 from vitac.runtime.kinematics import YumiKinematics
-from vitac.runtime.outcome import TrialResult, evaluate_trial
+from vitac.runtime.evaluation.outcome import TrialResult, evaluate_trial
 from vitac.runtime.sim.env import SimEnvironment
 from vitac.runtime.sim.expert import ExpertConfig, TactileServoExpert
 from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS, ObjectPreset, get_preset
@@ -312,7 +312,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
         LabelError: the episode could not be labelled (no contact on any frame).
     """
     from vitac.runtime.episode import Episode, EpisodeMeta, EpisodeWriter, write_labels
-    from vitac.runtime.labels import label_episode
+    from vitac.runtime.labeller import label_episode
 
     preset = traced_preset(object_name, seed, length_jitter)
     config = sim_config_for(image_size, tactile_size)
@@ -338,7 +338,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
     with EpisodeWriter(path, meta, tactile=tactile_codec, overwrite=overwrite) as writer:
         run = run_expert_episode(preset, seed, config=config, expert_config=expert_config, writer=writer,
                                  kinematics=kin, trial_name=preset.name)
-        writer.set_outcome({**run.trial.to_dict(), **run.details, "classifier": "vitac.runtime.outcome"})
+        writer.set_outcome({**run.trial.to_dict(), **run.details, "classifier": "vitac.runtime.evaluation.outcome"})
     if label:
         with Episode.open(path) as episode:
             labels = label_episode(episode)

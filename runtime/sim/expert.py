@@ -50,21 +50,12 @@ from vitac.runtime.errors import InputError, describe_array
 from vitac.runtime.policy_base import Policy, PolicyOutput
 from vitac.runtime.spaces import cartesian_vector, split_cartesian
 from vitac.runtime.tactile import TactilePad
-from vitac.runtime.transforms import matrix_to_pose, pose_to_matrix
+from vitac.runtime.transforms import matrix_to_pose, pose_to_matrix, rotation_about_axis
 
-__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ExpertCommand", "TactileServoExpert", "ExpertPolicy",
-           "rotation_about_axis"]
+__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ExpertCommand", "TactileServoExpert", "ExpertPolicy"]
 
 #: The paper's end-effector speed limit [m/s] (section IV-A: 400 mm/s).
 MAX_TCP_SPEED_MPS = 0.4
-
-
-def rotation_about_axis(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix (3, 3) of ``angle`` [rad] about unit ``axis`` (Rodrigues)."""
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
 
 
 class ExpertConfig(ConfigModel):

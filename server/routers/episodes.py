@@ -2,7 +2,7 @@
 
 Every run is an episode file in the controller's ``episodes_dir``; its id is the file name
 without the extension. Labelling writes the person's verdict into the file atomically
-(:mod:`vitac.runtime.episode_label`), so ``vitac report DIR`` can build the paper's table.
+(:mod:`vitac.runtime.evaluation.outcome_label`), so ``vitac report DIR`` can build the paper's table.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def _path_of(controller: Any, episode_id: str) -> Path:
 def summarise(path: Path) -> EpisodeSummary:
     """A one-line summary of an episode file; unreadable files are listed with their error."""
     from vitac.runtime.episode import Episode
-    from vitac.runtime.episode_label import read_outcome_label
+    from vitac.runtime.evaluation.outcome_label import read_outcome_label
 
     try:
         ep = Episode.open(path)
@@ -60,7 +60,7 @@ def get_one(episode_id: str = PathParam(..., pattern=ID_PATTERN), controller=Dep
 def label_outcome(body: OutcomeRequest, episode_id: str = PathParam(..., pattern=ID_PATTERN),
                   controller=Depends(get_controller)) -> EpisodeSummary:
     """Record a person's outcome label for a trial (the paper's classes)."""
-    from vitac.runtime.episode_label import write_outcome_label
+    from vitac.runtime.evaluation.outcome_label import write_outcome_label
 
     path = _path_of(controller, episode_id)
     write_outcome_label(path, body.model_dump())

@@ -43,3 +43,25 @@ def test_missing_file_and_not_yaml(tmp_path):
     p.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError):
         load_config(_Cfg, p)
+
+
+def test_a_renamed_key_still_loads_with_a_warning_naming_the_new_one(tmp_path, caplog):
+    """A robot config written before the unit suffixes (max_tcp_speed) loads into max_tcp_speed_mps."""
+    from vitac.runtime.control.config import ControllerConfig
+
+    p = tmp_path / "controller.yaml"
+    p.write_text("max_tcp_speed: 0.3\nmin_tcp_separation: 0.06\n")
+    with caplog.at_level("WARNING"):
+        cfg = load_config(ControllerConfig, p)
+    assert cfg.max_tcp_speed_mps == 0.3 and cfg.min_tcp_separation_m == 0.06
+    assert "max_tcp_speed_mps" in caplog.text
+
+
+def test_old_and_new_name_of_one_key_together_are_refused(tmp_path):
+    """Both max_tcp_speed and max_tcp_speed_mps in one file: ConfigError naming both."""
+    from vitac.runtime.control.config import ControllerConfig
+
+    p = tmp_path / "controller.yaml"
+    p.write_text("max_tcp_speed: 0.3\nmax_tcp_speed_mps: 0.2\n")
+    with pytest.raises(ConfigError, match="max_tcp_speed_mps"):
+        load_config(ControllerConfig, p)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from vitac.runtime.episode import (
-    SCHEMA, Episode, EpisodeMeta, EpisodeWriter, ImageCodec, list_episodes, partial_path, recover, write_labels,
+    SCHEMA, Episode, EpisodeMeta, EpisodeWriter, ImageCodec, Labels, list_episodes, partial_path, recover,
+    write_labels,
 )
 from vitac.runtime.errors import ConfigError, EpisodeError, InputError
-from vitac.runtime.labels import Labels
 
 TOP_HW, TAC_HW = (48, 64), (40, 40)
 
@@ -322,7 +322,7 @@ def test_write_labels_round_trip_and_atomic(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr("vitac.runtime.episode.os.replace", boom)
+    monkeypatch.setattr("vitac.runtime.episode.maintenance.os.replace", boom)
     with pytest.raises(OSError):
         write_labels(path, Labels(contact_uv=uv, completion=np.zeros(5), centre_weight=np.ones(5)))
     assert path.read_bytes() == before

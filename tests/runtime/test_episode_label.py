@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vitac.runtime.episode import Episode, EpisodeMeta, EpisodeWriter
-from vitac.runtime.episode_label import read_outcome_label, write_outcome_label
+from vitac.runtime.evaluation.outcome_label import read_outcome_label, write_outcome_label
 from vitac.runtime.errors import EpisodeError, InputError
 
 

@@ -8,12 +8,15 @@ import numpy as np
 import pytest
 
 from vitac.cli import main
-from vitac.runtime import evaluation
 from vitac.runtime.config import build_config
 from vitac.runtime.errors import ConfigError, InputError, ModelError
-from vitac.runtime.evaluation import (EVAL_SEED_SALT, BundledModelMissing, EvalConfig, evaluation_table,
-                                      run_evaluation, trial_seed, trial_seeds)
-from vitac.runtime.outcome import OUTCOMES, TrialResult, wilson_interval
+from vitac.runtime.evaluation import config as eval_config
+from vitac.runtime.evaluation import run as eval_run
+from vitac.runtime.evaluation.config import BundledModelMissing, EvalConfig
+from vitac.runtime.evaluation.outcome import OUTCOMES, TrialResult, wilson_interval
+from vitac.runtime.evaluation.run import run_evaluation
+from vitac.runtime.evaluation.seeds import EVAL_SEED_SALT, trial_seed, trial_seeds
+from vitac.runtime.evaluation.table import evaluation_table
 from vitac.runtime.sim.collect import episode_seed
 
 IMAGE = 64
@@ -117,7 +120,7 @@ def test_eval_cli_prints_the_paper_table_and_records_episodes(tmp_path, capsys):
 
 def test_missing_bundled_model_is_a_clear_error(tmp_path, monkeypatch, capsys):
     """Without --model and without the bundled policy the error names the file, --policy expert and make sim-model."""
-    monkeypatch.setattr(evaluation, "default_model_path", lambda: tmp_path / "sim_policy.onnx")
+    monkeypatch.setattr(eval_config, "default_model_path", lambda: tmp_path / "sim_policy.onnx")
     with pytest.raises(BundledModelMissing, match="sim_policy.onnx"):
         run_evaluation(EvalConfig(objects=("cable",), trials=1), progress=False)
     assert main(["eval", "--objects", "cable", "--trials", "1", "--no-progress"]) == 1
@@ -129,7 +132,7 @@ def test_missing_bundled_model_is_a_clear_error(tmp_path, monkeypatch, capsys):
 
 def test_plot_without_matplotlib_says_pip_install(tmp_path, monkeypatch):
     """plot_outcomes raises PlotUnavailable naming `pip install matplotlib` when matplotlib is missing."""
-    from vitac.runtime.eval_plot import PlotUnavailable, plot_outcomes
+    from vitac.runtime.evaluation.plot import PlotUnavailable, plot_outcomes
 
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     table = evaluation_table([TrialResult("cable", 0, "success", 1.0, 5.0, 5.0)])
@@ -174,7 +177,7 @@ def test_onnx_policy_trials_are_reproducible_at_the_models_input_size(tiny_onnx)
     b = run_evaluation(cfg, progress=False)
     assert a.trials == b.trials
     assert a.trials[0]["duration_s"] <= 1.0 + 0.5  # stopped by max_duration (or earlier by a fault)
-    assert evaluation._image_size_for(evaluation._onnx_policy(tiny_onnx, 1), None) == IMAGE
+    assert eval_run._image_size_for(eval_run._onnx_policy(tiny_onnx, 1), None) == IMAGE
     doc = a.to_dict()
     assert doc["model"]["path"] == str(tiny_onnx) and doc["model"]["chunk_size"] == 30
 

@@ -460,7 +460,7 @@ def test_static_target_does_not_creep(kin):
 
 def test_arm_chain_solver_directly(kin):
     """solve_arm_ik reaches a nearby target in reduced-q order, within the chain's limits."""
-    from vitac.runtime.arm_ik import solve_arm_ik
+    from vitac.runtime.kinematics.arm_ik import solve_arm_ik
 
     chain = kin.arm_chain("right")
     q = kin.ready_posture()

@@ -8,7 +8,7 @@ import pytest
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.episode import Episode, EpisodeMeta, EpisodeWriter, write_labels
 from vitac.runtime.errors import InputError
-from vitac.runtime.labels import (
+from vitac.runtime.labeller import (
     LabelError, completion_index, contact_to_world, episode_pad, episode_transform_pad_to_tcp, hold_no_contact,
     label_episode,
 )

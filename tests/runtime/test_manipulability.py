@@ -10,7 +10,7 @@ from vitac.runtime.errors import ConfigError, InputError
 from vitac.runtime.kinematics import YumiKinematics
 
 from test_kinematics import fd_jacobian  # the one finite-difference Jacobian of the tests
-from vitac.runtime.manipulability import (
+from vitac.runtime.kinematics.manipulability import (
     ManipulabilityConfig,
     ManipulabilityMonitor,
     sample_max_manipulability,

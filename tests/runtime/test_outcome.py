@@ -6,7 +6,7 @@ import json
 import pytest
 
 from vitac.runtime.errors import InputError
-from vitac.runtime.outcome import (OUTCOMES, Outcome, TrialResult, classify_outcome, completion_ratio,
+from vitac.runtime.evaluation.outcome import (OUTCOMES, Outcome, TrialResult, classify_outcome, completion_ratio,
                                    evaluate_trial, format_outcome_table, outcome_table, wilson_interval)
 
 L = 0.8  # object length [m]

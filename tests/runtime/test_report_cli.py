@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from vitac.cli import main
-from vitac.runtime.cli.report import report_document
 from vitac.runtime.episode import EpisodeMeta, EpisodeWriter
-from vitac.runtime.episode_label import write_outcome_label
 from vitac.runtime.errors import EpisodeError
-from vitac.runtime.outcome import wilson_interval
+from vitac.runtime.evaluation.outcome import wilson_interval
+from vitac.runtime.evaluation.outcome_label import write_outcome_label
+from vitac.runtime.evaluation.report import report_document
 
 
 def _episode(path, obj, frames=6, outcome=None, sim=False):

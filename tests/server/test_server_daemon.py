@@ -93,9 +93,9 @@ def test_example_robot_config_is_valid_and_sections_are_checked(tmp_path):
     r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(good)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    doc["controller"]["max_tcp_speed"] = 5.0
+    doc["controller"]["max_tcp_speed_mps"] = 5.0
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(doc))
     r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(bad)],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 1 and "controller.max_tcp_speed" in r.stderr
+    assert r.returncode == 1 and "controller.max_tcp_speed_mps" in r.stderr

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from vitac.runtime.errors import InputError
-from vitac.runtime.evaluation import evaluation_document
-from vitac.runtime.outcome import TrialResult, wilson_interval
+from vitac.runtime.evaluation.outcome import TrialResult, wilson_interval
+from vitac.runtime.evaluation.table import evaluation_document
 from vitac.train.ablation import (VARIANTS, AblationError, AblationPlan, Step, format_ablation_table, main,
                                   plan_ablation, run_plan, write_outputs)
 from vitac.train.configuration import ABLATIONS

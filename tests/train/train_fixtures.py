@@ -12,8 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vitac.runtime.episode import EpisodeMeta, EpisodeWriter, write_labels
-from vitac.runtime.labels import Labels
+from vitac.runtime.episode import EpisodeMeta, EpisodeWriter, Labels, write_labels
 from vitac.runtime.spaces import cartesian_vector, joint_vector
 from vitac.train.configuration import TrainConfig, preset
 

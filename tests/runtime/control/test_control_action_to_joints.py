@@ -88,11 +88,11 @@ def test_joint_space_actions_are_clipped_and_speed_limited(kin):
 
 
 def test_config_refuses_an_empty_workspace_and_a_floor_above_the_alert():
-    """ControllerConfig validation: workspace_min < workspace_max, floor < lambda_w (ConfigError via build_config)."""
+    """ControllerConfig validation: workspace_min_m < workspace_max_m, floor < lambda_w (ConfigError via build_config)."""
     from vitac.runtime.config import build_config
 
     with pytest.raises(ConfigError, match="workspace"):
-        build_config(ControllerConfig, {"workspace_min": [0.5, 0, 0], "workspace_max": [0.4, 1, 1]})
+        build_config(ControllerConfig, {"workspace_min_m": [0.5, 0, 0], "workspace_max_m": [0.4, 1, 1]})
     with pytest.raises(ConfigError, match="manipulability_floor_ratio"):
         build_config(ControllerConfig, {"manipulability_floor_ratio": 0.3})
     with pytest.raises(ConfigError, match="servo_rate_hz"):
@@ -100,8 +100,8 @@ def test_config_refuses_an_empty_workspace_and_a_floor_above_the_alert():
 
 
 def test_separation_guard_keeps_the_tcps_apart(kin):
-    """Targets that would bring the TCPs within min_tcp_separation stop at that distance."""
-    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation=0.05)
+    """Targets that would bring the TCPs within min_tcp_separation_m stop at that distance."""
+    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation_m=0.05)
     a = _action(kin, q0)
     a[7:10] = a[0:3] + np.array([0.0, -0.02, 0.0])  # 20 mm from the holding TCP
     for _ in range(20):  # the speed clamp approaches it 13 mm per step
@@ -110,7 +110,7 @@ def test_separation_guard_keeps_the_tcps_apart(kin):
         assert gap >= 0.05 - 1e-9
     np.testing.assert_allclose(gap, 0.05, atol=1e-6)
     assert m.separation_clamps > 0
-    off, _ = _mapper(kin, hold_arm="left", min_tcp_separation=None)
+    off, _ = _mapper(kin, hold_arm="left", min_tcp_separation_m=None)
     for _ in range(20):
         t = off.map(a)
     assert np.linalg.norm(t.ee_pose[7:10] - t.ee_pose[0:3]) < 0.03

@@ -48,7 +48,7 @@ def test_controller_from_a_daemon_config_document(tmp_path):
         build_controller_from_config({"backend": "ur5"})
     with pytest.raises(ConfigError, match="robot.cameras"):
         build_controller_from_config({"backend": "egm", "robot": {"ports": {"left": 0, "right": 0}}})
-    with pytest.raises(ConfigError, match="max_tcp_speed"):
+    with pytest.raises(ConfigError, match="max_tcp_speed_mps"):
         build_controller_from_config({"backend": "sim", "policy": "expert", "episodes_dir": str(tmp_path),
                                       "sim": {"image_size": 64, "realtime": False},
-                                      "controller": {"max_tcp_speed": 5.0}})
+                                      "controller": {"max_tcp_speed_mps": 5.0}})

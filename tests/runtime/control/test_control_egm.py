@@ -72,7 +72,7 @@ def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_
     feedback through ServoRobot; the run ends in a controlled stop with the robot episode recorded."""
     from vitac.runtime.control import ControllerConfig
     from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
-    from vitac.runtime.control.tracing_run import streamer_limits
+    from vitac.runtime.control.streaming import streamer_limits
 
     env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics

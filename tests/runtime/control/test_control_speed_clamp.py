@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vitac.runtime.control.speed_clamp import clamp_pose_step, slerp
+from vitac.runtime.control.speed_clamp import clamp_pose_step
 from vitac.runtime.errors import InputError
 from vitac.runtime.transforms import quaternion_to_matrix, rotation_angle_between
 
@@ -44,12 +44,6 @@ def test_a_fast_rotation_is_limited_along_the_slerp_arc():
     angle = rotation_angle_between(quaternion_to_matrix(ID), quaternion_to_matrix(r.pose[3:]))
     assert angle == pytest.approx(1.5 * DT, rel=1e-6)
     assert r.pose[6] > 0 and abs(r.pose[4]) < 1e-12 and abs(r.pose[5]) < 1e-12
-
-
-def test_slerp_takes_the_short_way_for_opposite_sign_quaternions():
-    """q and -q are the same rotation: slerp between them stays put."""
-    q = np.array([0.8, 0.6, 0.0, 0.0])
-    np.testing.assert_allclose(slerp(q, -q, 0.5), q, atol=1e-12)
 
 
 def test_non_finite_poses_are_refused_with_the_argument_name():

@@ -62,7 +62,7 @@ def test_collect_writes_valid_labelled_episodes(collected):
             assert np.nanmax(np.abs(lab.contact_uv - ep.sim["contact_uv_px"])) < 2.0
             # outcome stored in the file, same as the returned trial
             assert ep.outcome["outcome"] == trial.outcome.value == "success"
-            assert ep.outcome["classifier"] == "vitac.runtime.outcome"
+            assert ep.outcome["classifier"] == "vitac.runtime.evaluation.outcome"
             assert any(e["kind"] == "expert_stop" for e in ep.events)
             # the expert's sampled parameters are in the metadata, as it drew them
             assert ep.meta.extra["expert"] == ep.outcome["expert"]

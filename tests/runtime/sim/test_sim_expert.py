@@ -7,13 +7,13 @@ from pydantic import ValidationError
 
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.errors import InputError
-from vitac.runtime.outcome import Outcome
+from vitac.runtime.evaluation.outcome import Outcome
 from vitac.runtime.sim.collect import episode_seed, run_expert_episode, sim_config_for
 from vitac.runtime.sim.env import SimEnvironment
-from vitac.runtime.sim.expert import (MAX_TCP_SPEED_MPS, ExpertConfig, ExpertPolicy, TactileServoExpert,
-                                      rotation_about_axis)
+from vitac.runtime.sim.expert import MAX_TCP_SPEED_MPS, ExpertConfig, ExpertPolicy, TactileServoExpert
 from vitac.runtime.sim.objects import SEEN_OBJECTS
 from vitac.runtime.sim.world import TracingWorld
+from vitac.runtime.transforms import rotation_about_axis
 
 TACTILE_PX = 96
 

@@ -7,13 +7,13 @@ The index of one arm is
 with ``J`` the (6, 7) Jacobian of the arm's TCP. ``w`` does not depend on the frame the
 Jacobian is expressed in, nor on the reference point (both change ``J`` by a matrix of
 determinant 1), so the world-aligned TCP Jacobian of
-:meth:`~vitac.runtime.kinematics.YumiKinematics.jacobian` gives the same value as any other.
-Its unit is that of ``det(J J^T)^(1/2)`` with ``J`` mixing [m/rad] (linear rows) and [1]
+:meth:`~vitac.runtime.kinematics.yumi_kinematics.YumiKinematics.jacobian` gives the same value
+as any other. Its unit is that of ``det(J J^T)^(1/2)`` with ``J`` mixing [m/rad] (linear rows) and [1]
 (angular rows): compare ``w`` only with ``w`` of the same robot.
 
 The alert (paper section IV-B, "Teleoperator side") fires when ``w < lambda_w * w_max``
 with ``lambda_w = 0.2``. How ``w_max`` is obtained is the setting
-:attr:`ManipulabilityConfig.w_max_source`:
+:attr:`~vitac.runtime.kinematics.config.ManipulabilityConfig.w_max_source`:
 
 - ``"sampled"`` (default): per arm, the largest ``w`` over ``samples`` joint configurations
   drawn uniformly within the joint limits with the fixed ``seed``, then improved by
@@ -24,28 +24,53 @@ with ``lambda_w = 0.2``. How ``w_max`` is obtained is the setting
   (0.04922 to 0.04925 over seeds; plain sampling of 5,000 configurations gives 0.0482).
   ``w`` does not depend on joint 1 nor on the last joint, so both YuMi arms share it. An
   underestimate only makes the alert later.
-- ``"config"``: the fixed per-arm values of :attr:`ManipulabilityConfig.w_max` (e.g. a value
-  measured on the real set-up, or the paper's own maximum).
+- ``"config"``: the fixed per-arm values of
+  :attr:`~vitac.runtime.kinematics.config.ManipulabilityConfig.w_max` (e.g. a value measured
+  on the real set-up, or the paper's own maximum).
 - ``"running"``: the running maximum over the session, starting from ``w`` at the ready
   posture, so the first readings do not alert merely because nothing larger was seen yet.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Literal
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
-from pydantic import Field, model_validator
 
-from vitac.runtime.config import ConfigModel
 from vitac.runtime.errors import InputError, describe_array
+from vitac.runtime.kinematics.config import KinematicsConfig, ManipulabilityConfig
 from vitac.runtime.spaces import ARMS
 
-if TYPE_CHECKING:  # pragma: no cover
-    from vitac.runtime.kinematics import YumiKinematics
-
-__all__ = ["ManipulabilityConfig", "ManipulabilityReading", "ManipulabilityMonitor", "yoshikawa_manipulability",
+__all__ = ["ManipulabilityReading", "ManipulabilityMonitor", "ManipulableRobot", "yoshikawa_manipulability",
            "sample_max_manipulability"]
+
+
+class ManipulableRobot(Protocol):
+    """What the monitor reads of a robot model (:class:`YumiKinematics` is one).
+
+    A protocol, so this module needs no import of the model that builds monitors
+    (:meth:`~vitac.runtime.kinematics.yumi_kinematics.YumiKinematics.manipulability_monitor`).
+
+    Attributes:
+        config: the model's :class:`KinematicsConfig` (TCP frames, joint names, alert settings).
+        urdf: the robot description loaded.
+        lower, upper: (14,) joint limits [rad].
+    """
+
+    config: KinematicsConfig
+    urdf: Path
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def ready_posture(self) -> np.ndarray:
+        """The (14,) ready posture [rad]."""
+
+    def arm_slice(self, arm: str) -> slice:
+        """The slice of ``arm``'s 7 joints in a (14,) joint vector."""
+
+    def manipulability(self, q: np.ndarray, arm: str) -> float:
+        """Yoshikawa index of ``arm`` at ``q`` (14,) [rad]."""
 
 
 #: "sampled" maxima already computed in this process, keyed by robot description and settings.
@@ -66,42 +91,6 @@ def yoshikawa_manipulability(jacobian: np.ndarray) -> float:
         raise InputError("jacobian", "finite (6, n >= 6)", describe_array(j))
     det = float(np.linalg.det(j @ j.T))
     return float(np.sqrt(det)) if det > 0.0 else 0.0
-
-
-class ManipulabilityConfig(ConfigModel):
-    """How the near-singularity alert is computed (paper section IV-B).
-
-    Attributes:
-        lambda_w: alert ratio ``lambda_w``; alert when ``w < lambda_w * w_max`` (paper: 0.2).
-        w_max_source: ``"sampled"``, ``"config"`` or ``"running"`` (module docstring).
-        w_max: arm -> ``w_max`` used with ``w_max_source="config"``.
-        samples: number of random configurations per arm for ``"sampled"``.
-        refine_steps: hill-climbing steps per start after sampling for ``"sampled"`` (0 = none).
-        refine_starts: how many of the best samples the hill climbing starts from.
-        refine_step_rad: standard deviation of a hill-climbing step [rad].
-        seed: random seed for ``"sampled"``.
-    """
-
-    lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
-    w_max_source: Literal["sampled", "config", "running"] = "sampled"
-    w_max: dict[str, float] | None = None
-    samples: int = Field(2000, ge=10)
-    refine_steps: int = Field(250, ge=0)
-    refine_step_rad: float = Field(0.1, gt=0.0)
-    refine_starts: int = Field(4, ge=1)
-    seed: int = 0
-
-    @model_validator(mode="after")
-    def _w_max_given(self) -> "ManipulabilityConfig":
-        if self.w_max is not None:
-            if set(self.w_max) != set(ARMS):
-                raise ValueError(f"w_max must name exactly the arms {ARMS}, got {sorted(self.w_max)}")
-            bad = {a: v for a, v in self.w_max.items() if not (np.isfinite(v) and v > 0.0)}
-            if bad:
-                raise ValueError(f"w_max values must be finite and > 0, got {bad}")
-        if self.w_max_source == "config" and self.w_max is None:
-            raise ValueError("w_max_source='config' needs w_max for both arms, e.g. {'left': 0.1, 'right': 0.1}")
-        return self
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,7 +119,7 @@ class ManipulabilityReading:
         return {"w": dict(self.w), "w_max": dict(self.w_max), "ratio": dict(self.ratio), "alert": dict(self.alert)}
 
 
-def sample_max_manipulability(kinematics: "YumiKinematics", arm: str, samples: int, seed: int,
+def sample_max_manipulability(kinematics: ManipulableRobot, arm: str, samples: int, seed: int,
                               refine_steps: int = 0, refine_step_rad: float = 0.1, refine_starts: int = 1) -> float:
     """Largest ``w`` of ``arm`` over ``samples`` uniform random configurations within its limits,
     then ``refine_steps`` of random hill climbing from each of the ``refine_starts`` best
@@ -166,7 +155,7 @@ class ManipulabilityMonitor:
     joint reading; :attr:`w_max` says which maxima are in force.
     """
 
-    def __init__(self, kinematics: "YumiKinematics", config: ManipulabilityConfig | None = None):
+    def __init__(self, kinematics: ManipulableRobot, config: ManipulabilityConfig | None = None):
         self.kinematics = kinematics
         self.config = config if config is not None else kinematics.config.manipulability
         c = self.config

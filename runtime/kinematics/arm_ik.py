@@ -1,7 +1,7 @@
 """Levenberg-Marquardt IK of one 7-joint arm's TCP on SE(3), within joint limits.
 
-Used by :meth:`vitac.runtime.kinematics.YumiKinematics.solve_ik` (one call per targeted
-arm; the YuMi arms are decoupled). The error is the twist ``e = log6(T_tcp^-1 T_target)``
+Used by :meth:`vitac.runtime.kinematics.yumi_kinematics.YumiKinematics.solve_ik` (one call
+per targeted arm; the YuMi arms are decoupled). The error is the twist ``e = log6(T_tcp^-1 T_target)``
 in the TCP frame; each iteration takes
 
     dq = J_e^T (J_e J_e^T + lambda I)^-1 e,   J_e = Jlog6(T_target^-1 T_tcp) J_tcp^local,
@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 if TYPE_CHECKING:  # pragma: no cover
-    from vitac.runtime.kinematics import KinematicsConfig
+    from vitac.runtime.kinematics.config import KinematicsConfig
 
 try:  # Eigen's Cholesky through eigenpy (a dependency of Pinocchio's bindings): ~3x faster than numpy at 6x6
     from eigenpy import LLT as _LLT
@@ -84,8 +84,8 @@ def solve_arm_ik(chain: ArmChain, target: pin.SE3, q0: np.ndarray, settings: "Ki
     """Drive ``chain``'s TCP to ``target`` (world frame) from ``q0`` (7,) [rad] (module docstring).
 
     ``settings`` supplies the tolerances, damping, step bounds and posture pull (the IK fields
-    of :class:`~vitac.runtime.kinematics.KinematicsConfig`). Not thread-safe: ``chain.data``
-    is reused, the caller holds the lock.
+    of :class:`~vitac.runtime.kinematics.config.KinematicsConfig`). Not thread-safe:
+    ``chain.data`` is reused, the caller holds the lock.
     """
     c = settings
     model, data, fid, lo, up = chain.model, chain.data, chain.frame_id, chain.lower, chain.upper

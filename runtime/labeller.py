@@ -1,7 +1,8 @@
-"""Completion and centre-weight labels of an episode (paper section IV-C, "Global Task Loss").
+"""The labeller: completion and centre-weight labels of an episode (paper section IV-C, "Global Task Loss").
 
-The labeller turns each frame's tactile image into the three label arrays stored under
-``/labels`` of the episode file (:mod:`vitac.runtime.episode`):
+It turns each frame's tactile image into the label arrays stored under ``/labels`` of the
+episode file (their format, :class:`~vitac.runtime.episode.schema.Labels`, lives with the rest
+of the file's in :mod:`vitac.runtime.episode.schema`):
 
 1. contact pixel ``p_t^tac = (u, v)`` [px] from the tactile image
    (:class:`vitac.runtime.contact.ContactExtractor`; "no contact" is a first-class result);
@@ -34,21 +35,21 @@ Choices the paper leaves open (documented here, used everywhere):
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vitac.runtime.config import build_config
 from vitac.runtime.contact import ContactConfig, ContactExtractor, centre_weight
+from vitac.runtime.episode.schema import Labels
 from vitac.runtime.errors import EpisodeError, InputError, describe_array
 from vitac.runtime.tactile import TactilePad
 from vitac.runtime.transforms import pose_to_matrix
 
-if TYPE_CHECKING:  # pragma: no cover - typing only (episode.py imports this module)
-    from vitac.runtime.episode import Episode
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from vitac.runtime.episode.reader import Episode
 
-__all__ = ["Labels", "LabelError", "completion_index", "hold_no_contact", "contact_to_world",
+__all__ = ["LabelError", "completion_index", "hold_no_contact", "contact_to_world",
            "label_episode", "episode_pad", "episode_arms", "episode_transform_pad_to_tcp", "SLIDING_ARM",
            "HOLDING_ARM"]
 
@@ -65,59 +66,6 @@ MIN_TRACED_LENGTH_M = 1e-3
 
 class LabelError(EpisodeError):
     """An episode cannot be labelled (no contact on any frame, degenerate geometry)."""
-
-
-@dataclass
-class Labels:
-    """Per-frame labels of one episode, as stored under ``/labels``.
-
-    Attributes:
-        contact_uv: ``(T, 2)`` contact pixel ``(u, v)`` [px]; NaN rows = no contact.
-        completion: ``(T,)`` completion index ``I_t`` in [0, 1] (paper eq. 8; no-contact rule
-            in the module docstring).
-        centre_weight: ``(T,)`` centre weight ``w_t`` in (0, 1] (paper eq. 4).
-        contact_world: optional ``(T, 3)`` contact point in the robot base frame [m]; NaN
-            rows = no contact.
-        info: provenance (fixed point, final point, pad, extractor settings...), JSON-able.
-
-    Raises:
-        InputError: shapes disagree, or values are out of range / non-finite.
-    """
-
-    contact_uv: np.ndarray
-    completion: np.ndarray
-    centre_weight: np.ndarray
-    contact_world: np.ndarray | None = None
-    info: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        self.contact_uv = np.asarray(self.contact_uv, dtype=float)
-        self.completion = np.asarray(self.completion, dtype=float)
-        self.centre_weight = np.asarray(self.centre_weight, dtype=float)
-        t = self.completion.shape[0] if self.completion.ndim == 1 else -1
-        if t < 0:
-            raise InputError("labels.completion", "(T,)", describe_array(self.completion))
-        if self.contact_uv.shape != (t, 2):
-            raise InputError("labels.contact_uv", f"({t}, 2)", describe_array(self.contact_uv))
-        if self.centre_weight.shape != (t,):
-            raise InputError("labels.centre_weight", f"({t},)", describe_array(self.centre_weight))
-        if not np.all(np.isfinite(self.completion)) or np.any((self.completion < 0) | (self.completion > 1)):
-            raise InputError("labels.completion", "finite values in [0, 1]",
-                             f"range [{np.nanmin(self.completion)}, {np.nanmax(self.completion)}]")
-        if not np.all(np.isfinite(self.centre_weight)) or np.any((self.centre_weight <= 0) | (self.centre_weight > 1)):
-            raise InputError("labels.centre_weight", "finite values in (0, 1]", "values outside")
-        if self.contact_world is not None:
-            self.contact_world = np.asarray(self.contact_world, dtype=float)
-            if self.contact_world.shape != (t, 3):
-                raise InputError("labels.contact_world", f"({t}, 3)", describe_array(self.contact_world))
-
-    def __len__(self) -> int:
-        return int(self.completion.shape[0])
-
-    @property
-    def has_contact(self) -> np.ndarray:
-        """``(T,)`` bool: whether the frame had a contact."""
-        return np.all(np.isfinite(self.contact_uv), axis=1)
 
 
 def completion_index(contact_world: np.ndarray, p0: np.ndarray) -> np.ndarray:
@@ -248,7 +196,7 @@ def episode_transform_pad_to_tcp(episode: "Episode") -> np.ndarray:
         value = value.get(sliding)
     if value is not None:
         return _as_transform(value, "meta.extra.transform_pad_to_tcp")
-    from vitac.runtime.kinematics import KinematicsConfig
+    from vitac.runtime.kinematics.config import KinematicsConfig
 
     return _as_transform(KinematicsConfig().transform_pad_to_tcp[sliding], "transform_pad_to_tcp")
 
@@ -259,7 +207,7 @@ def label_episode(episode: "Episode", extractor: ContactExtractor | None = None,
     """Compute the labels of one episode (module docstring: pipeline, eqs. 4 and 6-8, rules).
 
     Args:
-        episode: an open :class:`~vitac.runtime.episode.Episode`.
+        episode: an open :class:`~vitac.runtime.episode.reader.Episode`.
         extractor: contact extractor; default a ``ContactExtractor`` with the episode's
             ``meta.extra["contact"]`` :class:`ContactConfig` when present (else the defaults)
             and the file's tactile reference frame when it has one.

@@ -50,7 +50,7 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     Args:
         groups: ordered name -> summary with ``n``, ``success_rate``, ``success_interval``,
             ``completion_ratio_mean``/``_sd``, ``success_time_mean_s``/``_sd_s``
-            (:func:`vitac.runtime.outcome.outcome_table` entries).
+            (:func:`vitac.runtime.evaluation.outcome.outcome_table` entries).
         path: output image; the format follows the suffix (``.png``, ``.pdf``, ``.svg``).
         title: figure title.
 

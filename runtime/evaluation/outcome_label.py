@@ -2,9 +2,10 @@
 
 On a real robot nobody knows the outcome but the person watching; the daemon's
 ``PUT /v1/episodes/{id}/outcome`` records it here and ``vitac report DIR`` tabulates it
-(paper section IV-D classes). The label is the JSON root attribute ``outcome_label`` of the
-episode file, written atomically through :func:`vitac.runtime.episode.update_episode`;
-the controller's own ``outcome`` attribute (what the software measured) is left as it was.
+(:mod:`vitac.runtime.evaluation.report`; paper section IV-D classes). The label is the JSON
+root attribute ``outcome_label`` of the episode file, written atomically through
+:func:`vitac.runtime.episode.maintenance.update_episode`; the controller's own ``outcome``
+attribute (what the software measured) is left as it was.
 """
 from __future__ import annotations
 
@@ -15,9 +16,10 @@ from typing import Any
 
 import h5py
 
-from vitac.runtime.episode import Episode, update_episode
+from vitac.runtime.episode.maintenance import update_episode
+from vitac.runtime.episode.reader import Episode
 from vitac.runtime.errors import EpisodeError, InputError
-from vitac.runtime.outcome import Outcome
+from vitac.runtime.evaluation.outcome import Outcome
 
 __all__ = ["LABEL_ATTR", "write_outcome_label", "read_outcome_label"]
 
