@@ -170,7 +170,7 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
                              robot={"kind": "egm", "config": egm.model_dump(mode="json"), "lower": kin.lower,
                                     "upper": kin.upper},
                              start_timeout_s=egm.connect_timeout_s + 20.0)
-        robot = ServoRobot(servo, gripper=egm.gripper_assumed, feedback_timeout_s=egm.feedback_timeout_s)
+        robot = ServoRobot(servo, gripper=egm.gripper_assumed_m, feedback_timeout_s=egm.feedback_timeout_s)
     else:
         robot = EgmRobot(egm, kin.lower, kin.upper)
     cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),

@@ -292,9 +292,9 @@ class ServoRobot(Robot):
             n = self.servo.n
             return RobotState(timestamp=now, joint_positions=np.zeros(n), joint_velocities=np.zeros(n),
                               gripper=self.gripper.copy(), connected=False)
-        fresh = (now - rec.feedback_time <= self.feedback_timeout_s
-                 and time.perf_counter() - rec.time <= self.feedback_timeout_s and self.servo.alive)
-        return RobotState(timestamp=rec.feedback_time, joint_positions=rec.measured_position.copy(),
+        fresh = (now - rec.feedback_time_s <= self.feedback_timeout_s
+                 and time.perf_counter() - rec.time_s <= self.feedback_timeout_s and self.servo.alive)
+        return RobotState(timestamp=rec.feedback_time_s, joint_positions=rec.measured_position.copy(),
                           joint_velocities=rec.measured_velocity.copy(), gripper=self.gripper.copy(),
                           connected=bool(rec.link_ok and fresh))
 

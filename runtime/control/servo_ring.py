@@ -27,7 +27,7 @@ class ServoRecord:
     """One servo tick as the child produced it.
 
     Attributes:
-        time: ``perf_counter`` time the command was produced [s].
+        time_s: ``perf_counter`` time the command was produced [s].
         serial: serial of the last parent message the child had applied.
         stopping: the stream was decelerating to rest.
         at_rest: streamed velocity and acceleration were zero.
@@ -35,12 +35,12 @@ class ServoRecord:
         velocity: (n,) command [rad/s].
         commanded: the child sent (or produced) a command in this row (False while paused).
         link_ok: the child's robot link was up (always True without a robot).
-        feedback_time: ``time.monotonic`` of the newest robot feedback [s] (NaN without a robot).
+        feedback_time_s: ``time.monotonic`` of the newest robot feedback [s] (NaN without a robot).
         measured_position: (n,) robot feedback [rad] (NaN without a robot).
         measured_velocity: (n,) [rad/s] (NaN without a robot).
     """
 
-    time: float
+    time_s: float
     serial: int
     stopping: bool
     at_rest: bool
@@ -48,7 +48,7 @@ class ServoRecord:
     velocity: np.ndarray
     commanded: bool = True
     link_ok: bool = True
-    feedback_time: float = float("nan")
+    feedback_time_s: float = float("nan")
     measured_position: np.ndarray | None = None
     measured_velocity: np.ndarray | None = None
 

@@ -367,7 +367,7 @@ class TracingRun:
             if not row.link_ok:
                 self._link_lost(ControllerError("the servo process lost the robot link"))
                 return
-            self._command(row.position, row.velocity, row.time,
+            self._command(row.position, row.velocity, row.time_s,
                           row.at_rest and row.serial == self.streamer.serial, row.serial)
 
     def _link_lost(self, exc: Exception) -> None:

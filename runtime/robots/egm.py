@@ -25,6 +25,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -79,11 +80,11 @@ class EgmConfig(ConfigModel):
         ports: arm -> UDP port the robot controller sends that arm's feedback to.
         feedback_timeout_s: no feedback for this long is a lost link [s].
         connect_timeout_s: how long :meth:`EgmRobot.connect` waits for both arms [s].
-        servo_period: the EGM sample time [s] (4 ms).
-        limit_margin: commands are kept this far inside the joint limits [rad].
-        max_step: largest joint change one command may make [rad] (per 4 ms: 0.02 rad =
+        servo_period_s: the EGM sample time [s] (4 ms).
+        limit_margin_rad: commands are kept this far inside the joint limits [rad].
+        max_step_rad: largest joint change one command may make [rad] (per 4 ms: 0.02 rad =
             5 rad/s, above YuMi's joint speeds, so it only catches a runaway command).
-        gripper_assumed: openings (left, right) reported while there is no RWS gripper
+        gripper_assumed_m: openings (left, right) reported while there is no RWS gripper
             feedback [m]; the policy's state needs a value (a pinching SmartGripper reads
             about the object's thickness: set it to what the demonstrations recorded).
         rws_url: RWS base URL for the grippers (``http://192.168.125.1``); None = hold.
@@ -91,14 +92,18 @@ class EgmConfig(ConfigModel):
         rws_password: RWS password.
     """
 
+    renamed_fields: ClassVar[dict[str, str]] = {
+        "servo_period": "servo_period_s", "limit_margin": "limit_margin_rad", "max_step": "max_step_rad",
+        "gripper_assumed": "gripper_assumed_m"}
+
     bind_host: str = ""
     ports: dict[str, int] = Field(default_factory=lambda: {"left": 6511, "right": 6512})
     feedback_timeout_s: float = Field(0.05, gt=0.0)
     connect_timeout_s: float = Field(5.0, gt=0.0)
-    servo_period: float = Field(0.004, gt=0.0)
-    limit_margin: float = Field(0.005, ge=0.0)
-    max_step: float = Field(0.02, gt=0.0)
-    gripper_assumed: tuple[float, float] = (0.0, 0.0)
+    servo_period_s: float = Field(0.004, gt=0.0)
+    limit_margin_rad: float = Field(0.005, ge=0.0)
+    max_step_rad: float = Field(0.02, gt=0.0)
+    gripper_assumed_m: tuple[float, float] = (0.0, 0.0)
     rws_url: str | None = None
     rws_user: str = "Default User"
     rws_password: str = "robotics"
@@ -137,9 +142,9 @@ class EgmRobot(Robot):
 
             kin = YumiKinematics()
             lower, upper = kin.lower, kin.upper
-        self.lower = np.asarray(lower, dtype=float) + self.config.limit_margin
-        self.upper = np.asarray(upper, dtype=float) - self.config.limit_margin
-        self.servo_period = self.config.servo_period
+        self.lower = np.asarray(lower, dtype=float) + self.config.limit_margin_rad
+        self.upper = np.asarray(upper, dtype=float) - self.config.limit_margin_rad
+        self.servo_period = self.config.servo_period_s
         self.clock = clock
         self._egm: dict[str, object] = {}
         self._q = {arm: None for arm in ARMS}
@@ -148,7 +153,7 @@ class EgmRobot(Robot):
         self._stamp_prev = {arm: -np.inf for arm in ARMS}
         self._ok = {arm: False for arm in ARMS}
         self._last_sent: np.ndarray | None = None
-        self._gripper = np.asarray(self.config.gripper_assumed, dtype=float).copy()
+        self._gripper = np.asarray(self.config.gripper_assumed_m, dtype=float).copy()
         self._rws = None
         self._lock = threading.Lock()
         self.sent_count = 0
@@ -264,7 +269,7 @@ class EgmRobot(Robot):
         if ref is None and all(self._q[arm] is not None for arm in ARMS):
             ref = np.concatenate([self._q[arm] for arm in ARMS])
         if ref is not None:
-            q = ref + np.clip(q - ref, -self.config.max_step, self.config.max_step)
+            q = ref + np.clip(q - ref, -self.config.max_step_rad, self.config.max_step_rad)
         dq = None
         if velocities is not None:
             dq = np.asarray(velocities, dtype=float)

@@ -77,8 +77,8 @@ def test_commands_reach_the_controller_and_the_arm_follows():
 
 
 def test_commands_are_clipped_to_limits_and_step_size():
-    """A command past a limit is clipped inside it, and a jump is limited to max_step per command."""
-    robot = _robot(max_step=0.01)
+    """A command past a limit is clipped inside it, and a jump is limited to max_step_rad per command."""
+    robot = _robot(max_step_rad=0.01)
     with FakeEgmController(robot.ports, Q0) as fake:
         robot.connect()
         wild = Q0.copy()
@@ -87,7 +87,7 @@ def test_commands_are_clipped_to_limits_and_step_size():
         assert sent[0] == pytest.approx(Q0[0] + 0.01)
         for _ in range(1000):
             sent = robot.command_joints(wild)
-        assert sent[0] == pytest.approx(UPPER[0] - robot.config.limit_margin)
+        assert sent[0] == pytest.approx(UPPER[0] - robot.config.limit_margin_rad)
     robot.close()
 
 

@@ -37,7 +37,7 @@ def test_streams_to_a_target_at_its_period_and_stops_at_rest(servo):
     assert used[-1] == 0.25  # clipped to the upper limit, as the child will use it
     rows = _collect(servo, 1.0)
     assert len(rows) > 100
-    t = np.array([r.time for r in rows])
+    t = np.array([r.time_s for r in rows])
     assert np.all(np.diff(t) > 0) and 3.0 < np.median(np.diff(t)) * 1e3 < 5.0
     assert rows[-1].serial == servo.serial
     np.testing.assert_allclose(rows[-1].position[:3], 0.1, atol=1e-6)

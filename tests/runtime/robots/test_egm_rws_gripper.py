@@ -114,8 +114,8 @@ def test_a_controller_without_the_gripper_module_faults_the_robot_call(rws: Fake
 
 
 def test_without_rws_url_the_grasp_is_held_and_nothing_is_sent(rws: FakeRwsController) -> None:
-    """No rws_url: command_grippers returns the held opening (gripper_assumed) and makes no request."""
-    robot, egm = _connected(None, gripper_assumed=(0.012, 0.003))
+    """No rws_url: command_grippers returns the held opening (gripper_assumed_m) and makes no request."""
+    robot, egm = _connected(None, gripper_assumed_m=(0.012, 0.003))
     try:
         np.testing.assert_allclose(robot.command_grippers([0.02, 0.02]), [0.012, 0.003])
         assert rws.requests == []
