@@ -9,8 +9,12 @@ on the CPU, after warm-up:
   robot runs, input checks included;
 - one figure per onnxruntime setting tried (threads, optimisation level, spinning), and the
   per-op-type time from onnxruntime's profiler;
-- ``ort_int8``: the static QDQ variant calibrated on episode frames, with its error on
-  held-out frames;
+- ``ort_int8``: the static QDQ variant calibrated on episode frames as ``vitac export --int8``
+  writes it (7-bit weights, ``mixed`` ops), with its error on held-out frames; ``ort_int8_8bit``
+  the same with 8-bit weights (``--int8-weights 8bit``), whose error is that of its targets
+  (exact products); on x86 without VNNI it is timed on onnxruntime's exact u8 x u8 kernels, as
+  the runtime runs it there, and the error of this CPU's saturating fast path is reported too
+  (``int8_8bit_fast_path_*``); the config names the CPU (``cpu_int8``: with or without VNNI);
 - the error between PyTorch and onnxruntime (normalised actions, completion), the model's
   FLOPs (``torch.utils.flop_counter``) and this machine's fp32 GEMM rate, from which the
   compute ceiling ``FLOPs / GEMM rate`` follows;
@@ -36,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise, time_calls
+from vitac.runtime.int8_cpu import SATURATION_FREE_WEIGHT_BITS, cpu_int8
 
 __all__ = ["ISSUE_BASELINES_MS", "run", "model_flops", "gemm_gflops", "profile_by_op"]
 
@@ -140,14 +145,13 @@ def run(options: BenchOptions) -> BenchReport:
     torch.set_num_threads(cores)
     cfg = preset(name)
     pc = cfg.policy
-    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    vnni = "avx512_vnni" in flags or "avx_vnni" in flags
+    cpu = cpu_int8()
     report = BenchReport("inference", config={
         "config": name, "top_size": list(pc.top_size), "tactile_size": list(pc.tactile_size),
         "chunk_size": pc.chunk_size, "d_model": pc.d_model, "n_decoder_layers": pc.n_decoder_layers,
         "batch": 1, "threads": cores, "repeats": n, "weights": "random init (seed 0)",
-        "inputs": "synthetic episode frames (vitac.export.synthetic)", "cpu_int8_vnni": vnni,
-        "torch": torch.__version__})
+        "inputs": "synthetic episode frames (vitac.export.synthetic)", "cpu_int8": cpu.describe(),
+        "cpu_int8_vnni": cpu.vnni, "torch": torch.__version__})
     with tempfile.TemporaryDirectory(prefix="vitac-bench-inference-") as tmp:
         tmp = Path(tmp)
         _log(f"writing synthetic episodes ({pc.top_size[0]}x{pc.top_size[1]})")
@@ -240,17 +244,25 @@ def run(options: BenchOptions) -> BenchReport:
         from vitac.export.frames import episode_samples
         from vitac.export.metadata import attach_metadata
 
-        report.config["int8_reduce_range"] = not vnni
-        variants = {"int8": "mixed"} if options.quick else {"int8": "mixed", "int8_conv": "conv", "int8_all": "all"}
-        for label, ops in variants.items():
-            _log(f"quantizing {label} (QDQ, ops {ops}, {len(calibration)} calibration frames)")
-            q = quantize_int8(art.model, calibration, reduce_range=not vnni, ops=ops)
-            rep = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
-                                 episode_samples(held_out), {k: np.asarray(getattr(stats, k)) for k in
-                                                             ("state_mean", "state_std", "action_mean", "action_std")},
-                                 raise_on_failure=False)
+        stats_np = {k: np.asarray(getattr(stats, k)) for k in ("state_mean", "state_std", "action_mean", "action_std")}
+        variants = {"int8": ("mixed", 7), "int8_8bit": ("mixed", 8)}  # label -> (ops, weight bits)
+        if not options.quick:
+            variants.update(int8_conv=("conv", 7), int8_all=("all", 7))
+        for label, (ops, bits) in variants.items():
+            _log(f"quantizing {label} (QDQ, ops {ops}, {bits}-bit weights, {len(calibration)} calibration frames)")
+            q = quantize_int8(art.model, calibration, weight_bits=bits, ops=ops)
+            rep = verify_session("int8", ort_runner(q.model.SerializeToString(), exact_int8=True),
+                                 torch_runner(wrapper), episode_samples(held_out), stats_np, raise_on_failure=False)
             _log(f"{label} error on held-out frames:\n" + rep.table())
-            export_info = art.metadata.export.model_copy(update={"precision": "int8",
+            if bits > SATURATION_FREE_WEIGHT_BITS and not cpu.exact_8bit_weights:
+                fast = verify_session("int8", ort_runner(q.model.SerializeToString()), torch_runner(wrapper),
+                                      episode_samples(held_out), stats_np, raise_on_failure=False)
+                for row in fast.rows:
+                    if row.output.startswith("actions"):
+                        report.results.append(figure(f"{label}_fast_path_vs_torch_actions_norm_mean_abs", row.mean_abs,
+                                                     "normalised", max_abs=row.max_abs, bound=row.bound,
+                                                     within_bound=row.ok, cpu=cpu.describe()))
+            export_info = art.metadata.export.model_copy(update={"precision": "int8", "quantization": q.quantization,
                                                                  "verification": {"int8": rep.to_dict()}})
             attach_metadata(q.model, art.metadata.model_copy(update={"export": export_info}))
             int8_path = write_model(q.model, tmp / f"{label}.onnx")
@@ -260,9 +272,11 @@ def run(options: BenchOptions) -> BenchReport:
                                              key == "actions_norm" else "1", max_abs=row.max_abs, bound=row.bound,
                                              within_bound=row.ok))
             report.config[f"{label}_quantized_nodes"] = q.quantized_nodes
+            report.config[f"{label}_weight_bits"] = bits
             report.config[f"{label}_float_ops"] = q.kept_float.get("float ops", [])
             _log(f"timing onnxruntime {label}")
             p8 = OnnxPolicy.load(int8_path, OnnxPolicyConfig(providers=["cpu"]))
+            report.config[f"{label}_exact_kernels"] = p8.int8_exact_kernels
             t_int8 = _time_policy(p8, frame, n)
             report.results.append(summarise(f"ort_{label}", t_int8, "ms"))
             report.results.append(figure(f"speedup_ort_{label}_vs_fp32", med_ort / float(np.median(t_int8)), "x"))

@@ -48,7 +48,8 @@ def build_metadata(*, policy_config: dict[str, Any], train_config: dict[str, Any
                    preprocessing: dict[str, dict[str, Any]], stats: dict[str, np.ndarray],
                    precision: str, opset: int, ir_version: int, source: str | None,
                    dataset_fingerprint: str | None, exporter: str, torch_version: str | None,
-                   verification: dict[str, Any] | None = None, batch: str | int = "dynamic") -> ModelMetadata:
+                   verification: dict[str, Any] | None = None, batch: str | int = "dynamic",
+                   quantization: Any = None) -> ModelMetadata:
     """The validated metadata document of one export.
 
     Args:
@@ -64,6 +65,7 @@ def build_metadata(*, policy_config: dict[str, Any], train_config: dict[str, Any
         dataset_fingerprint: the training episode set's hash, if the checkpoint records it.
         exporter: ``torchscript`` or ``dynamo``.
         verification: the export check's error report.
+        quantization: int8 only: the ``QuantizationInfo`` of :func:`vitac.export.quantize.quantization_info`.
 
     Raises:
         pydantic.ValidationError: an inconsistent document (a bug in the exporter).
@@ -93,7 +95,8 @@ def build_metadata(*, policy_config: dict[str, Any], train_config: dict[str, Any
         code_version=code_version(),
         export=ExportInfo(precision=precision, opset=opset, ir_version=ir_version, batch=batch,
                           created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                          source=source, exporter=exporter, torch=torch_version, verification=verification),
+                          source=source, exporter=exporter, torch=torch_version, verification=verification,
+                          quantization=quantization),
     )
 
 

@@ -46,7 +46,8 @@ class ExportOptions:
         verify_frames: episode frames used by the check.
         random_batches: random batches (of 2, which also exercises the dynamic batch).
         calibration_frames: int8 calibration frames (held-out frames are extra, other episodes).
-        reduce_range: int8 7-bit weights (x86 without VNNI).
+        int8_weight_bits: 7 (default: exact on every CPU) or 8 (for a known x86 VNNI or Arm
+            target): the int8 weights' width (see :mod:`vitac.export.quantize`).
         int8_ops: ``mixed`` (default), ``conv`` or ``all``: which weight ops int8 quantizes
             (see :mod:`vitac.export.quantize`).
         seed: for frame choice and random inputs.
@@ -60,7 +61,7 @@ class ExportOptions:
     verify_frames: int = 12
     random_batches: int = 3
     calibration_frames: int = 32
-    reduce_range: bool = False
+    int8_weight_bits: Literal[7, 8] = 7
     int8_ops: Literal["conv", "mixed", "all"] = "mixed"
     seed: int = 0
     quiet: bool = False
@@ -75,6 +76,8 @@ class ExportOptions:
                 raise ConfigError(name, getattr(self, name), "must be >= 0")
         if self.int8_ops not in ("conv", "mixed", "all"):
             raise ConfigError("int8_ops", self.int8_ops, "expected conv, mixed or all")
+        if self.int8_weight_bits not in (7, 8):
+            raise ConfigError("int8_weight_bits", self.int8_weight_bits, "expected 7 or 8")
         if self.precision == "int8" and self.calibration_frames < 1:
             raise ConfigError("calibration_frames", self.calibration_frames, "int8 needs at least one frame")
         if self.data_dir is not None:
@@ -137,13 +140,22 @@ def resolve_checkpoint(path: str | Path) -> Path:
                       "directory with checkpoints/best or checkpoints/last")
 
 
-def ort_runner(model_bytes: bytes, threads: int = 0):
-    """``(state, top, tactile) -> (actions, completion)`` on onnxruntime's CPU provider."""
+def ort_runner(model_bytes: bytes, threads: int = 0, exact_int8: bool = False):
+    """``(state, top, tactile) -> (actions, completion)`` on onnxruntime's CPU provider.
+
+    ``exact_int8``: exact int8 products on any CPU (onnxruntime's u8 x u8 kernels for 8-bit
+    weights on x86; a no-op for 7-bit weights and off x86), i.e. what an int8 file's targets
+    compute, not this CPU's saturating fast path (:mod:`vitac.runtime.int8_cpu`).
+    """
     import onnxruntime as ort
+
+    from vitac.runtime.int8_cpu import EXACT_KERNELS_CONFIG_KEY
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.log_severity_level = 3
+    if exact_int8:
+        opts.add_session_config_entry(EXACT_KERNELS_CONFIG_KEY, "1")
     session = ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
 
     def run(state, top, tactile):
@@ -227,12 +239,13 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
         fp32 = (export_onnx(wrapper, example, exporter=options.exporter) if traced is None
                 else type(traced).FromString(traced.SerializeToString()))  # a copy: metadata is attached to it
 
-    def describe(precision: str, verification: dict | None) -> ModelMetadata:
+    def describe(precision: str, verification: dict | None, quantization: Any = None) -> ModelMetadata:
         return build_metadata(policy_config=pc, train_config=dict(extra.get("train_config") or {}),
                               preprocessing=preprocessing, stats=stats_np, precision=precision, opset=OPSET,
                               ir_version=IR_VERSION, source=source,
                               dataset_fingerprint=extra.get("dataset_fingerprint") or None,
-                              exporter=options.exporter, torch_version=torch.__version__, verification=verification)
+                              exporter=options.exporter, torch_version=torch.__version__, verification=verification,
+                              quantization=quantization)
 
     frames: list[tuple] = []
     need_frames = options.verify or options.precision == "int8"
@@ -256,7 +269,7 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
             from vitac.export.verify import VerificationError
 
             raise VerificationError(reports["fp32"])
-    final, kept = fp32, None
+    final, kept, quantization = fp32, None, None
     if options.precision == "fp16":
         with steps("convert to fp16 (float32 I/O; normalisation, positions, LayerNorm, Softmax kept float32)"):
             res = fp16_mod.convert_to_fp16(fp32)
@@ -264,10 +277,10 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     elif options.precision == "int8":
         from vitac.export.quantize import quantize_int8
 
-        with steps(f"quantize to int8 (QDQ, ops {options.int8_ops}, calibrated on "
-                   f"{len(calibration)} episode frames)"):
-            res = quantize_int8(fp32, calibration, reduce_range=options.reduce_range, ops=options.int8_ops)
-            final, kept = res.model, res.kept_float
+        with steps(f"quantize to int8 (QDQ, ops {options.int8_ops}, {options.int8_weight_bits}-bit weights, "
+                   f"calibrated on {len(calibration)} episode frames)"):
+            res = quantize_int8(fp32, calibration, weight_bits=options.int8_weight_bits, ops=options.int8_ops)
+            final, kept, quantization = res.model, res.kept_float, res.quantization
     if options.precision != "fp32":
         import onnx
 
@@ -277,8 +290,9 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
             raise ModelError(f"the {options.precision} graph fails the ONNX checker: {exc}") from exc
     if options.precision != "fp32" and options.verify:
         with steps(f"verify {options.precision} onnxruntime (CPU) vs PyTorch"):
-            reports[options.precision] = verify_session(options.precision, ort_runner(final.SerializeToString()),
-                                                        reference, samples, stats_np, raise_on_failure=False)
+            runner = ort_runner(final.SerializeToString(), exact_int8=options.precision == "int8")
+            reports[options.precision] = verify_session(options.precision, runner, reference, samples, stats_np,
+                                                        raise_on_failure=False)
         steps.note(reports[options.precision].table())
         if not reports[options.precision].ok:
             from vitac.export.verify import VerificationError
@@ -287,7 +301,7 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     verification = None
     if reports:
         verification = {precision: r.to_dict() for precision, r in reports.items()}
-    metadata = describe(options.precision, verification)
+    metadata = describe(options.precision, verification, quantization)
     attach_metadata(final, metadata)
     return ExportArtifact(final, metadata, reports, kept)
 

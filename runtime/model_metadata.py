@@ -23,7 +23,7 @@ import dataclasses
 import json
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from vitac.runtime.errors import ModelError
 from vitac.runtime.spaces import STATE_DIM, element_names
@@ -31,7 +31,8 @@ from vitac.runtime.spaces import STATE_DIM, element_names
 __all__ = [
     "SCHEMA_VERSION", "KNOWN_SCHEMAS", "SCHEMA_KEY", "METADATA_KEY", "CAMERA_NAMES",
     "MetadataError", "UnknownSchemaError", "CameraMetadata", "NormalisationStats", "CodeVersion",
-    "ExportInfo", "ModelMetadata", "parse_metadata_props", "metadata_props", "OnnxHeader", "read_onnx_header",
+    "QuantizationInfo", "ExportInfo", "ModelMetadata", "parse_metadata_props", "metadata_props", "OnnxHeader",
+    "read_onnx_header",
 ]
 
 #: The schema this runtime writes and reads.
@@ -136,6 +137,32 @@ class CodeVersion(_Doc):
     git_dirty: bool | None = None
 
 
+class QuantizationInfo(_Doc):
+    """How an int8 file was quantized, and the CPUs whose fast kernels compute it exactly.
+
+    Added within ``vitac-policy/1``: an int8 file written before it has ``export.quantization``
+    None (its weights were 8-bit unless exported with ``--reduce-range``).
+
+    Attributes:
+        kind: ``int8-qdq`` (static QuantizeLinear/DequantizeLinear pairs around the quantized ops).
+        activations: ``uint8`` (asymmetric, per tensor).
+        weights: ``int8 per-channel`` (symmetric, per output channel).
+        weight_bits: 7 (values in ``[-64, 64]``: exact on every CPU) or 8 (``[-127, 127]``:
+            exact with x86 VNNI and on Arm; :mod:`vitac.runtime.int8_cpu`).
+        targets: the CPUs it is made for, in words.
+        ops: which weight ops were quantized (``conv``, ``mixed``, ``all``).
+        calibration_frames: episode frames the activation ranges came from.
+    """
+
+    kind: str = "int8-qdq"
+    activations: str = "uint8"
+    weights: str = "int8 per-channel"
+    weight_bits: int = Field(ge=2, le=8)
+    targets: str
+    ops: str | None = None
+    calibration_frames: int | None = None
+
+
 class ExportInfo(_Doc):
     """How the file was exported.
 
@@ -148,6 +175,7 @@ class ExportInfo(_Doc):
         created: ISO-8601 UTC time of the export.
         source: checkpoint path it came from.
         verification: error report of the export check (or None with ``--no-verify``).
+        quantization: int8 only: :class:`QuantizationInfo` (None otherwise, and in older int8 files).
     """
 
     precision: Literal["fp32", "fp16", "int8"]
@@ -159,6 +187,7 @@ class ExportInfo(_Doc):
     exporter: str | None = None
     torch: str | None = None
     verification: dict[str, Any] | None = None
+    quantization: QuantizationInfo | None = None
 
 
 class ModelMetadata(_Doc):

@@ -24,6 +24,11 @@ CUDA/CPU); ``allow_fallback`` decides whether the *model* may run on another pro
 the first. TensorRT gets a batch-1 optimisation profile (what the controller runs), so a
 dynamic-batch file builds one engine, cached in ``trt_engine_cache_dir`` across loads.
 
+An int8 file's fast CPU kernels are exact for its weights everywhere when they are 7-bit (the
+export default) and only on Arm and x86 with VNNI when they are 8-bit; an 8-bit file on x86
+without VNNI is run on onnxruntime's exact u8 x u8 kernels instead, with a warning
+(:mod:`vitac.runtime.int8_cpu`; :attr:`OnnxPolicy.int8_exact_kernels`).
+
 ``predict`` may be called from any one thread at a time per policy (the controller's
 inference thread); onnxruntime releases the GIL while it runs.
 """
@@ -39,6 +44,7 @@ from pydantic import Field
 
 from vitac.runtime.config import ConfigModel
 from vitac.runtime.errors import InputError, ModelError, describe_array
+from vitac.runtime.int8_cpu import EXACT_KERNELS_CONFIG_KEY, cpu_int8, int8_kernel_plan
 from vitac.runtime.model_metadata import (CAMERA_NAMES, ModelMetadata, OnnxHeader, parse_metadata_props,
                                          read_onnx_header)
 from vitac.runtime.policy_base import Policy, PolicyOutput
@@ -135,7 +141,8 @@ def _read_model_bytes(path: Path) -> bytes:
     return data
 
 
-def _session_options(config: OnnxPolicyConfig):
+def _session_options(config: OnnxPolicyConfig, exact_int8: bool = False):
+    """onnxruntime session options from ``config``; ``exact_int8`` sets :data:`EXACT_KERNELS_CONFIG_KEY`."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -147,6 +154,8 @@ def _session_options(config: OnnxPolicyConfig):
     if config.profile_prefix:
         opts.enable_profiling = True
         opts.profile_file_prefix = config.profile_prefix
+    if exact_int8:
+        opts.add_session_config_entry(EXACT_KERNELS_CONFIG_KEY, "1")
     return opts
 
 
@@ -215,13 +224,17 @@ class OnnxPolicy(Policy):
     - ``preprocessing``: camera (``top``, ``tactile``) -> ``ImagePreprocessing``.
     - ``state_names`` / ``action_names``: the 16 element names; ``state_space``, ``chunk_size``, ``fps``.
     - ``providers``: the onnxruntime providers of the session, the one running first.
+    - ``int8_exact_kernels``: an int8 file runs on onnxruntime's exact u8 x u8 CPU kernels
+      (8-bit weights on x86 without VNNI; :mod:`vitac.runtime.int8_cpu`).
     """
 
-    def __init__(self, session: Any, metadata: ModelMetadata, path: Path, config: OnnxPolicyConfig):
+    def __init__(self, session: Any, metadata: ModelMetadata, path: Path, config: OnnxPolicyConfig,
+                 int8_exact_kernels: bool = False):
         """Wrap a built session; use :meth:`load` instead."""
         from vitac.runtime.preprocessing import ImagePreprocessing
 
         self._session, self.model_metadata, self.path, self.config = session, metadata, path, config
+        self.int8_exact_kernels = int8_exact_kernels
         self.metadata: dict[str, Any] = metadata.model_dump(mode="json")
         self.state_space = metadata.state_space
         self.chunk_size = metadata.chunk_size
@@ -257,8 +270,11 @@ class OnnxPolicy(Policy):
         path = Path(path)
         metadata, _ = load_model_metadata(path)
         providers = _provider_list(config, metadata)
+        plan = int8_kernel_plan(metadata.export.precision, metadata.export.quantization, cpu_int8(), str(path))
+        if plan.warning:
+            _log.warning("%s", plan.warning)
         try:
-            session = ort.InferenceSession(str(path), sess_options=_session_options(config),
+            session = ort.InferenceSession(str(path), sess_options=_session_options(config, plan.exact_kernels),
                                            providers=[p for p, _ in providers],
                                            provider_options=[o for _, o in providers])
         except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph types
@@ -270,7 +286,7 @@ class OnnxPolicy(Policy):
                 raise ProviderUnavailableError(config.providers[0], ort.get_available_providers(),
                                                f"onnxruntime could not initialise it and fell back to {running}")
             _log.warning("model %s: wanted %s, running on %s (fallback allowed)", path.name, wanted, running)
-        policy = cls(session, metadata, path, config)
+        policy = cls(session, metadata, path, config, int8_exact_kernels=plan.exact_kernels)
         t0 = time.perf_counter()
         policy.warm_up(config.warmup_runs)
         _log.info("model %s: %s, %s space, chunk %d at %g Hz, running on %s (session providers %s); "

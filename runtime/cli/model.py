@@ -45,6 +45,19 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _quantization_rows(ex: Any) -> list[tuple[str, str]]:
+    """The int8 record (``export.quantization``): kind, weight width, the CPUs it is made for."""
+    if ex.precision != "int8":
+        return []
+    q = ex.quantization
+    if q is None:
+        return [("int8", "weight width not recorded (an export before the record: 8-bit weights unless "
+                         "--reduce-range; taken as 8-bit)")]
+    return [("int8", f"{q.kind}, {q.activations} activations, {q.weights} weights, {q.weight_bits}-bit "
+                     f"(ops {q.ops}, {q.calibration_frames} calibration frames)"),
+            ("int8 targets", q.targets)]
+
+
 def info_table(doc: dict[str, Any]) -> str:
     """Human-readable table of an :func:`info_document`."""
     md = ModelMetadata.model_validate(doc["metadata"])
@@ -54,6 +67,7 @@ def info_table(doc: dict[str, Any]) -> str:
         ("schema", doc["schema"]),
         ("onnx", f"IR {doc['ir_version']}, opsets {doc['opsets']}, producer {doc['producer']}"),
         ("precision", f"{ex.precision} (batch {ex.batch}, exporter {ex.exporter}, torch {ex.torch})"),
+        *_quantization_rows(ex),
         ("created", f"{ex.created} from {ex.source}"),
         ("code", f"vitac {md.code_version.vitac}, commit {md.code_version.git_commit}"
                  f"{' (dirty)' if md.code_version.git_dirty else ''}"),

@@ -176,7 +176,7 @@ class ControllerConfig(ConfigModel):
         return self
 
     @property
-    def servo_period(self) -> float:
+    def servo_period_s(self) -> float:
         """Servo period in [s]."""
         return 1.0 / self.servo_rate_hz
 

@@ -132,7 +132,7 @@ class RunSchedule:
         try:
             if self._begin():
                 clock = time.perf_counter if paced else run.plant.now
-                pacer = Pacer(run.period)
+                pacer = Pacer(run.period_s)
                 while not run.done:
                     self._check_stop_request()
                     if run.policy_due(run.plant.now()):
@@ -172,7 +172,7 @@ class RunSchedule:
         self._servo_side("servo thread", self._servo_ticks)
 
     def _servo_ticks(self) -> None:
-        run, pacer = self.run, Pacer(self.run.period)
+        run, pacer = self.run, Pacer(self.run.period_s)
         while not run.done:
             self._check_stop_request()
             with run.lock:

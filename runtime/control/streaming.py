@@ -205,6 +205,6 @@ def streamer_limits(kinematics: "YumiKinematics", config: "ControllerConfig") ->
     the robot description's joint speeds scaled by ``velocity_scale``, the config's
     acceleration and jerk, and the joint limits less ``joint_limit_margin_rad``."""
     margin = config.joint_limit_margin_rad
-    return {"period": config.servo_period, "max_velocity": kinematics.velocity_limit * config.velocity_scale,
+    return {"period": config.servo_period_s, "max_velocity": kinematics.velocity_limit * config.velocity_scale,
             "max_acceleration": config.max_joint_acceleration_radps2, "max_jerk": config.max_joint_jerk_radps3,
             "lower": kinematics.lower + margin, "upper": kinematics.upper - margin}

@@ -98,18 +98,18 @@ class TracingRun:
         self.episode_id, self.plant, self.source, self.kin = episode_id, plant, source, kinematics
         self.config, self.params, self.extractor, self.lockstep = config, params, extractor, lockstep
         self.fps = float(config.policy_rate_hz or source.fps)
-        self.dt = 1.0 / self.fps
-        self.period = config.servo_period
+        self.dt_s = 1.0 / self.fps
+        self.period_s = config.servo_period_s
         self.sync = config.inference_mode == "sync"
         self.threshold = params.completion_threshold or config.completion_threshold
         self.max_duration_s = params.max_duration_s or config.max_duration_s
         self.remote = servo is not None
         self.streamer: JointStreamer | ServoProcess = (servo if servo is not None
                                                        else JointStreamer(**streamer_limits(kinematics, config)))
-        self.mapper = ActionToJoints(kinematics, source.state_space, self.dt, config)
+        self.mapper = ActionToJoints(kinematics, source.state_space, self.dt_s, config)
         self.completion_rule = CompletionStop(self.threshold, config.completion_steps)
         self.safety = SafetyMonitor(config, kinematics.lower, kinematics.upper, manipulability)
-        self.deadlines = DeadlineMonitor(self.period, config)
+        self.deadlines = DeadlineMonitor(self.period_s, config)
         self.recorder = recorder
         self.tracker = TelemetryTracker(config.max_tcp_speed_mps)
         self.truth = SimTruthTracker() if plant.sim else None
@@ -251,7 +251,7 @@ class TracingRun:
         return True
 
     def _step(self, now: float) -> None:
-        t = self.steps_taken if self.sync else max(self.step, int(math.floor((now - self.t0) / self.dt + 1e-9)))
+        t = self.steps_taken if self.sync else max(self.step, int(math.floor((now - self.t0) / self.dt_s + 1e-9)))
         self.step = t
         if now - self.t0 >= self.max_duration_s:
             self.request_stop("max_duration", ControllerState.STOPPED,
@@ -262,8 +262,8 @@ class TracingRun:
         answer = self._infer(obs)
         if self._act(obs, answer):
             self.steps_taken += 1
-            self.next_step_time = (max(self.next_step_time + self.dt, self.plant.now()) if self.sync
-                                   else self.t0 + (t + 1) * self.dt)
+            self.next_step_time = (max(self.next_step_time + self.dt_s, self.plant.now()) if self.sync
+                                   else self.t0 + (t + 1) * self.dt_s)
 
     def _observe(self, t: int, now: float, contact: bool = True) -> Observation:
         """Robot state and frames, checked; the contact, the state vector and the truth."""
@@ -334,7 +334,7 @@ class TracingRun:
             self.plant.robot.command_grippers(target.gripper)
         with self.lock:
             if self.phase is RunPhase.RUNNING:
-                self.streamer.set_target(target.q, target.velocity, arrival_s=self.dt)
+                self.streamer.set_target(target.q, target.velocity, arrival_s=self.dt_s)
         self._publish(StepRecord(obs, sa, target, verdict))
         return True
 
@@ -342,7 +342,7 @@ class TracingRun:
         """Simulated clock: the world goes on for ``seconds`` [s] while the robot holds (no commands)."""
         hold = self.streamer.position
         self.plant.robot.command_joints(hold, np.zeros_like(hold))
-        for _ in range(int(math.ceil(seconds / self.period - 1e-9))):
+        for _ in range(int(math.ceil(seconds / self.period_s - 1e-9))):
             self.plant.advance()
 
     # ------------------------------------------------------------------ the servo tick
@@ -400,7 +400,7 @@ class TracingRun:
         if self.phase is RunPhase.STOPPING and at_rest:
             self._settle_ticks += 1
             measured = np.abs(np.asarray(self.plant.robot.read_state().joint_velocities, float)).max()
-            if measured < REST_VELOCITY_RADPS or self._settle_ticks * self.period >= SETTLE_TIMEOUT_S:
+            if measured < REST_VELOCITY_RADPS or self._settle_ticks * self.period_s >= SETTLE_TIMEOUT_S:
                 self.phase = RunPhase.DONE
 
     # ------------------------------------------------------------------ stopping

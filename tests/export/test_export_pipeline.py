@@ -180,13 +180,24 @@ def test_fp16_variant_keeps_normalisation_float32_and_stays_within_bounds(setup,
     assert out.actions.dtype == np.float32 and np.all(np.isfinite(out.actions))
 
 
-def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup, exported):
-    """The int8 file is QDQ-quantized, keeps LayerNorm/Softmax float and meets the held-out error bounds."""
+def _int8_weights(model):
+    """The int8 initializers of a QDQ graph (the quantized weights and their zero points)."""
+    return [onnx.numpy_helper.to_array(i) for i in model.graph.initializer if i.data_type == onnx.TensorProto.INT8]
+
+
+@pytest.fixture(scope="module")
+def int8_default(setup, exported):
+    """The int8 export with the default options (7-bit weights), verified on held-out frames."""
     model, config, stats, extra = load_checkpoint(setup["checkpoint"])
-    art = build_export(model, config, stats, extra,
-                       ExportOptions(precision="int8", data_dir=setup["episodes"], verify_frames=8,
-                                     calibration_frames=24, random_batches=1, quiet=True),
-                       traced=onnx.load(str(exported)))
+    return build_export(model, config, stats, extra,
+                        ExportOptions(precision="int8", data_dir=setup["episodes"], verify_frames=8,
+                                      calibration_frames=24, random_batches=1, quiet=True),
+                        traced=onnx.load(str(exported)))
+
+
+def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup, int8_default):
+    """The int8 file is QDQ-quantized, keeps LayerNorm/Softmax float and meets the held-out error bounds."""
+    art = int8_default
     report = art.reports["int8"]
     assert report.ok
     rows = {(r.source, r.output): r for r in report.rows}
@@ -198,6 +209,40 @@ def test_int8_variant_is_quantized_and_within_bounds_on_held_out_frames(setup, e
     path.write_bytes(art.model.SerializeToString())
     policy = OnnxPolicy.load(path, CPU)
     assert policy.model_metadata.export.precision == "int8"
+    assert not policy.int8_exact_kernels  # 7-bit weights: the fast kernels are exact on any CPU
+
+
+def test_default_int8_weights_are_7bit_so_no_cpu_saturates_them(int8_default):
+    """Every int8 weight of the default export lies in [-64, 64] (u8 x s8 pair sums <= 32640), recorded as 7-bit."""
+    art = int8_default
+    weights = _int8_weights(art.model)
+    assert len(weights) > 50
+    assert max(int(np.abs(w.astype(np.int16)).max()) for w in weights) == 64
+    q = art.metadata.export.quantization
+    assert (q.kind, q.activations, q.weights, q.weight_bits) == ("int8-qdq", "uint8", "int8 per-channel", 7)
+    assert q.targets == "any (x86 with or without VNNI, Arm)" and q.ops == "mixed" and q.calibration_frames > 0
+    props = {p.key: p.value for p in art.model.metadata_props}
+    assert json.loads(props[METADATA_KEY])["export"]["quantization"]["weight_bits"] == 7
+
+
+def test_8bit_int8_weights_use_the_full_range_and_meet_the_bound_with_exact_products(setup, exported):
+    """Opt-in 8-bit weights reach +-127, are recorded for VNNI/Arm, and with exact int8 products meet the bound."""
+    from vitac.export.frames import episode_samples, split_frames
+    from vitac.export.pipeline import ort_runner
+    from vitac.export.quantize import quantize_int8
+
+    _, _, stats, extra = load_checkpoint(setup["checkpoint"])
+    frames = episode_frames(setup["episodes"], extra["preprocessing"], 32, seed=0)
+    calibration, held_out = split_frames(frames)
+    fp32 = onnx.load(str(exported))
+    res = quantize_int8(fp32, calibration, weight_bits=8)
+    assert max(int(np.abs(w.astype(np.int16)).max()) for w in _int8_weights(res.model)) == 127
+    assert (res.quantization.weight_bits, res.quantization.targets) == (8, "x86 with VNNI, Arm")
+    arrays = {k: np.asarray(getattr(stats, k)) for k in ("state_mean", "state_std", "action_mean", "action_std")}
+    report = verify_mod.verify_session("int8", ort_runner(res.model.SerializeToString(), exact_int8=True),
+                                       ort_runner(fp32.SerializeToString()), episode_samples(held_out), arrays,
+                                       raise_on_failure=False)
+    assert report.ok, report.table()
 
 
 def test_int8_without_episode_frames_is_refused(setup):
@@ -210,11 +255,33 @@ def test_int8_without_episode_frames_is_refused(setup):
 def test_export_options_are_validated():
     """An unknown precision/exporter or a negative frame count is a ConfigError naming the field."""
     for kwargs, field in (({"precision": "fp8"}, "precision"), ({"exporter": "jit"}, "exporter"),
-                          ({"verify_frames": -1}, "verify_frames"),
+                          ({"verify_frames": -1}, "verify_frames"), ({"int8_weight_bits": 6}, "int8_weight_bits"),
                           ({"precision": "int8", "calibration_frames": 0}, "calibration_frames")):
         with pytest.raises(ConfigError) as info:
             ExportOptions(**kwargs)
         assert info.value.field == field
+
+
+@pytest.mark.parametrize("argv, bits", [([], 7), (["--int8-weights", "8bit"], 8), (["--int8-weights", "7bit"], 7),
+                                        (["--reduce-range"], 7)])
+def test_export_command_passes_the_int8_weight_width(tmp_path, monkeypatch, argv, bits):
+    """`vitac export --int8` defaults to 7-bit weights; `--int8-weights 8bit` opts in; `--reduce-range` means 7-bit."""
+    from types import SimpleNamespace
+
+    from vitac.export import pipeline
+
+    seen = {}
+
+    def fake_export(checkpoint, out, options):
+        seen["options"] = options
+        out.write_bytes(b"x")
+        return SimpleNamespace(reports={}, kept_float32=None,
+                               metadata=SimpleNamespace(export=SimpleNamespace(quantization=None)))
+
+    monkeypatch.setattr(pipeline, "export_checkpoint", fake_export)
+    out = tmp_path / "m.onnx"
+    assert main(["export", str(tmp_path), "--out", str(out), "--int8", "--quiet", *argv]) == 0
+    assert seen["options"].precision == "int8" and seen["options"].int8_weight_bits == bits
 
 
 def test_written_model_is_readable_by_others_under_the_umask(tmp_path):

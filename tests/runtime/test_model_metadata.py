@@ -77,6 +77,26 @@ def test_additive_keys_are_accepted_within_a_schema_version():
     assert md.model_dump()["future_key"] == {"x": 1}
 
 
+def test_int8_quantization_record_round_trips_and_older_int8_files_without_it_still_load():
+    """export.quantization (weight bits, targets) round-trips; an int8 document lacking it parses with None."""
+    from vitac.export.quantize import quantization_info
+
+    md = _metadata()
+    q = quantization_info(8, "mixed", 24)
+    int8 = md.model_copy(update={"export": md.export.model_copy(update={"precision": "int8", "quantization": q})})
+    back = parse_metadata_props(metadata_props(int8))
+    assert back.export.quantization.weight_bits == 8 and back.export.quantization.targets == "x86 with VNNI, Arm"
+    assert json.loads(metadata_props(int8)[METADATA_KEY])["export"]["quantization"]["kind"] == "int8-qdq"
+    older = _doc(**{"export.precision": "int8"})
+    older["export"].pop("quantization", None)
+    md_old = parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(older)})
+    assert md_old.export.precision == "int8" and md_old.export.quantization is None
+    bad = _doc(**{"export.quantization": {"weight_bits": 9, "targets": "x"}})
+    with pytest.raises(MetadataError) as info:
+        parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(bad)})
+    assert info.value.key == "export.quantization.weight_bits"
+
+
 def test_unknown_or_absent_schema_is_refused():
     """A foreign schema version or none at all raises UnknownSchemaError."""
     with pytest.raises(UnknownSchemaError, match="vitac-policy/2"):

@@ -9,8 +9,10 @@ import onnxruntime as ort
 import pytest
 
 from vitac.cli import main
+from vitac.runtime import policy as policy_mod
 from vitac.runtime.config import build_config
 from vitac.runtime.errors import ConfigError, InputError
+from vitac.runtime.int8_cpu import EXACT_KERNELS_CONFIG_KEY, WEIGHT_BITS_TARGETS, cpu_int8
 from vitac.runtime.model_metadata import METADATA_KEY, SCHEMA_KEY, MetadataError, UnknownSchemaError
 from vitac.runtime.policy import (PROVIDER_NAMES, ModelFileError, OnnxPolicy, OnnxPolicyConfig,
                                   ProviderUnavailableError)
@@ -237,3 +239,66 @@ def test_model_info_on_a_bad_file_exits_1(tmp_path, capsys):
     assert main(["model", "info", str(path)]) == 1
     err = capsys.readouterr().err
     assert "not an ONNX file" in err and "Traceback" not in err
+
+
+def _as_int8(src, dst, weight_bits):
+    """``src`` relabelled as an int8 file with ``weight_bits`` (None: an older file without the record).
+
+    The kernel plan reads only the metadata, so the fp32 graph serves (no quantization in the test).
+    """
+    def edit(props):
+        doc = json.loads(props[METADATA_KEY])
+        doc["export"]["precision"] = "int8"
+        doc["export"].pop("quantization", None)
+        if weight_bits is not None:
+            doc["export"]["quantization"] = {"kind": "int8-qdq", "activations": "uint8", "weights": "int8 per-channel",
+                                             "weight_bits": weight_bits, "targets": WEIGHT_BITS_TARGETS[weight_bits],
+                                             "ops": "mixed", "calibration_frames": 24}
+        props[METADATA_KEY] = json.dumps(doc)
+
+    return _rewrite(src, dst, edit)
+
+
+_DESCRIBED_CPUS = {"x86_avx2": ("fpu avx2 fma", "x86_64"), "x86_avx512_vnni": ("avx2 avx512f avx512_vnni", "x86_64"),
+                   "aarch64": ("fp asimd asimddp", "aarch64")}
+
+
+@pytest.mark.parametrize("cpu, weight_bits, exact", [
+    ("x86_avx2", 8, True), ("x86_avx2", 7, False), ("x86_avx2", None, True),
+    ("x86_avx512_vnni", 8, False), ("x86_avx512_vnni", None, False),
+    ("aarch64", 8, False), ("aarch64", 7, False), ("aarch64", None, False),
+])
+def test_int8_file_runs_on_exact_kernels_only_where_its_weights_saturate(model_path, tmp_path, monkeypatch, caplog,
+                                                                          cpu, weight_bits, exact):
+    """8-bit (or unrecorded) int8 weights on x86 without VNNI load with onnxruntime's exact kernels and a warning."""
+    monkeypatch.setattr(policy_mod, "cpu_int8", lambda: cpu_int8(*_DESCRIBED_CPUS[cpu]))
+    path = _as_int8(model_path, tmp_path / "int8.onnx", weight_bits)
+    with caplog.at_level("WARNING", logger="vitac.runtime.policy"):
+        p = OnnxPolicy.load(path, CPU)
+    assert p.int8_exact_kernels is exact
+    options = p._session.get_session_options()
+    if exact:
+        assert options.get_session_config_entry(EXACT_KERNELS_CONFIG_KEY) == "1"
+        assert str(path) in caplog.text and "without VNNI" in caplog.text and "--int8-weights 7bit" in caplog.text
+    else:
+        with pytest.raises(RuntimeError):
+            options.get_session_config_entry(EXACT_KERNELS_CONFIG_KEY)
+        assert "VNNI" not in caplog.text
+    assert np.all(np.isfinite(p.predict(*_inputs(p)).actions))
+
+
+def test_model_info_shows_the_int8_weight_width_and_targets(model_path, tmp_path, capsys):
+    """`vitac model info` (table and --json) shows an int8 file's weight bits and targets, or that they are absent."""
+    for bits in (7, 8):
+        path = _as_int8(model_path, tmp_path / f"int8_{bits}.onnx", bits)
+        assert main(["model", "info", str(path)]) == 0
+        out = capsys.readouterr().out
+        assert f"int8 per-channel weights, {bits}-bit" in out and WEIGHT_BITS_TARGETS[bits] in out
+        assert main(["model", "info", str(path), "--json"]) == 0
+        q = json.loads(capsys.readouterr().out)["metadata"]["export"]["quantization"]
+        assert q["weight_bits"] == bits and q["targets"] == WEIGHT_BITS_TARGETS[bits]
+    old = _as_int8(model_path, tmp_path / "int8_old.onnx", None)
+    assert main(["model", "info", str(old)]) == 0
+    assert "weight width not recorded" in capsys.readouterr().out
+    assert main(["model", "info", str(model_path)]) == 0
+    assert "int8 targets" not in capsys.readouterr().out
