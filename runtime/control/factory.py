@@ -31,7 +31,8 @@ EXPERT_CONTROLLER_DEFAULTS = {"n_action_steps": 1, "sim_inference_latency_s": 0.
 
 def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
     """The simulator's scripted tactile-servo expert behind the Policy interface (sim only)."""
-    from vitac.runtime.sim.expert import ExpertPolicy, TactileServoExpert
+    from vitac.runtime.sim.expert import TactileServoExpert
+    from vitac.runtime.sim.expert_policy import ExpertPolicy
 
     env = plant.env
     expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp)

@@ -47,7 +47,7 @@ class Observation:
         frames: camera name -> newest frame (``top``, ``tactile``).
         state_vector: (16,) the policy state in the source's state space, raw units.
         contact: the tactile contact, None = no contact (None also while priming: not extracted).
-        truth: simulator ground truth (:class:`~vitac.runtime.sim.world.SimTruth`), None on hardware.
+        truth: simulator ground truth (:class:`~vitac.runtime.sim.truth.SimTruth`), None on hardware.
     """
 
     step: int

@@ -34,7 +34,7 @@ class SimTruthTracker(RunSubscriber):
             self.track(record.observation.truth)
 
     def track(self, truth: Any) -> None:
-        """Fold one truth sample (:class:`~vitac.runtime.sim.world.SimTruth`) in."""
+        """Fold one truth sample (:class:`~vitac.runtime.sim.truth.SimTruth`) in."""
         self.max_arc_m = max(self.max_arc_m, float(truth.arc_length_m))
         if not truth.holding and self.lost_at_arc_m is None:
             self.lost_at_arc_m = float(truth.arc_length_m)

@@ -6,7 +6,7 @@ the object's position in ``SEEN_OBJECTS + UNSEEN_OBJECTS`` (CRC32 of the name fo
 presets). The seed does not depend on which other objects or how many trials are run, so
 ``--seed 0 --trials 20`` contains the first 10 trials of ``--seed 0 --trials 10``. The salt
 word keeps evaluation layouts apart from the training collection, whose episodes use
-``SeedSequence([s, object_id, i])`` (:func:`vitac.runtime.sim.collect.episode_seed`):
+``SeedSequence([s, object_id, i])`` (:func:`vitac.runtime.sim.seeds.episode_seed`):
 ``--seed 0`` here is never a layout the policy was trained on (the 32-bit seeds of the two
 schemes come from different entropy pools; :func:`trial_seeds` checks a plan against the
 collection seeds of the same base seed and index range).
@@ -52,7 +52,7 @@ def trial_seeds(seed: int, objects: Sequence[str], trials: int) -> list[tuple[st
         InputError: ``trials < 1``, no objects, or (never expected) a seed that coincides with
             a training-collection seed of the same base seed and index range.
     """
-    from vitac.runtime.sim.collect import episode_seed
+    from vitac.runtime.sim.seeds import episode_seed
     from vitac.runtime.sim.objects import get_preset
 
     if int(trials) < 1:

@@ -22,7 +22,8 @@ from vitac.runtime.sim.cameras import SimCamera
 from vitac.runtime.sim.objects import ObjectPreset, get_preset
 from vitac.runtime.sim.robot import SimRobot
 from vitac.runtime.sim.sim_config import SimConfig
-from vitac.runtime.sim.world import SimTruth, TracingWorld
+from vitac.runtime.sim.truth import SimTruth
+from vitac.runtime.sim.world import TracingWorld
 from vitac.runtime.spaces import ARMS
 from vitac.runtime.tactile import TactilePad
 

@@ -10,7 +10,8 @@ teleoperation (section IV-A), at the policy rate (30 Hz) the expert:
 3. moves the right TCP away from the fixed point ``p_0`` along the object's direction as
    the tactile ellipse shows it (its major axis, paper section IV-C), at the episode's mean
    speed (drawn from ``speed_mps``, 40-90 mm/s) with slow random modulation of
-   ``± speed_modulation``; the commanded speed never exceeds :data:`MAX_TCP_SPEED_MPS`
+   ``± speed_modulation``; the commanded speed never exceeds
+   :data:`~vitac.runtime.sim.expert_config.MAX_TCP_SPEED_MPS`
    = 0.4 m/s, the paper's limit (section IV-A);
 4. corrects the contact offset across the object (pad ``v``, towards the finger opening)
    with a PD law outside a dead band, ``v_lat = k_p dz(e_v) + k_d de_v/dt``, and the
@@ -30,7 +31,9 @@ teleoperation (section IV-A), at the policy rate (30 Hz) the expert:
 
 The left arm (holding ``p_0``) is held still and the grippers keep their commanded openings.
 
-:class:`TactileServoExpert` is the controller; :class:`ExpertPolicy` puts it behind the
+:class:`TactileServoExpert` is the controller and :class:`ExpertCommand` its decision; its
+parameters are :class:`~vitac.runtime.sim.expert_config.ExpertConfig`, and
+:class:`~vitac.runtime.sim.expert_policy.ExpertPolicy` puts it behind the
 :class:`~vitac.runtime.policy_base.Policy` interface (a chunk extrapolated from the current
 command) so the tracing controller can run it closed-loop like a learned model.
 """
@@ -39,90 +42,17 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
-from collections.abc import Callable
 
 import numpy as np
-from pydantic import Field, model_validator
 
-from vitac.runtime.config import ConfigModel
 from vitac.runtime.contact import Contact, ContactExtractor
 from vitac.runtime.errors import InputError, describe_array
-from vitac.runtime.policy_base import Policy, PolicyOutput
-from vitac.runtime.spaces import cartesian_vector, split_cartesian
+from vitac.runtime.sim.expert_config import MAX_TCP_SPEED_MPS, ExpertConfig
+from vitac.runtime.spaces import cartesian_vector
 from vitac.runtime.tactile import TactilePad
-from vitac.runtime.transforms import matrix_to_pose, pose_to_matrix, rotation_about_axis
+from vitac.runtime.transforms import matrix_to_pose, rotation_about_axis
 
-__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ExpertCommand", "TactileServoExpert", "ExpertPolicy"]
-
-#: The paper's end-effector speed limit [m/s] (section IV-A: 400 mm/s).
-MAX_TCP_SPEED_MPS = 0.4
-
-
-class ExpertConfig(ConfigModel):
-    """Parameters of the scripted expert (ranges are sampled once per episode from its seed).
-
-    Attributes:
-        fps: control rate [Hz] (the episode rate, 30).
-        speed_mps: (min, max) range of the episode's mean tracing speed [m/s] (human: 40-90 mm/s).
-        speed_modulation: relative amplitude of the slow random speed modulation [-].
-        speed_period_s: time scale of the speed modulation [s].
-        ramp_s: time to accelerate from rest at the start [s].
-        centre_gain_per_s: (min, max) range of ``k_p`` of the offset correction [1/s].
-        centre_damping_s: ``k_d`` of the offset correction [s].
-        centre_deadband_m: (min, max) range of the offset a human does not bother to correct [m].
-        max_lateral_speed_mps: saturation of the correction speed [m/s].
-        yaw_gain_per_s: (min, max) range of ``k_yaw`` of the tilt correction [1/s].
-        yaw_deadband_rad: tilt left uncorrected [rad].
-        max_yaw_rate_rad_s: saturation of the yaw rate [rad/s].
-        lateral_noise_mps: (min, max) range of the stationary std of the OU lateral noise
-            velocity [m/s].
-        lateral_noise_tau_s: correlation time of the lateral noise [s].
-        yaw_noise_rad_s: std of the yaw-rate jitter [rad/s].
-        reaction_delay_s: (min, max) reaction delay of the tactile servo [s].
-        stop_delay_s: (min, max) delay of the "eyes" that decide the stop [s].
-        stop_margin_fraction: (min, max) remaining length at the stop, as a fraction of the
-            object length; must lie inside ``final_fraction`` so a good stop is a success.
-        final_fraction: the terminal fraction of the length that counts as the end (0.05).
-        no_contact_speed_factor: speed multiplier while the tactile image shows no contact.
-        hold_s: time the expert keeps recording, stationary, after its stop [s].
-    """
-
-    fps: float = Field(30.0, gt=0)
-    speed_mps: tuple[float, float] = (0.04, 0.09)
-    speed_modulation: float = Field(0.3, ge=0, lt=1)
-    speed_period_s: float = Field(2.5, gt=0)
-    ramp_s: float = Field(0.4, ge=0)
-    centre_gain_per_s: tuple[float, float] = (2.0, 4.0)
-    centre_damping_s: float = Field(0.05, ge=0)
-    centre_deadband_m: tuple[float, float] = (0.0005, 0.002)
-    max_lateral_speed_mps: float = Field(0.03, gt=0)
-    yaw_gain_per_s: tuple[float, float] = (1.0, 2.0)
-    yaw_deadband_rad: float = Field(0.01, ge=0)
-    max_yaw_rate_rad_s: float = Field(0.8, gt=0)
-    lateral_noise_mps: tuple[float, float] = (0.002, 0.006)
-    lateral_noise_tau_s: float = Field(0.6, gt=0)
-    yaw_noise_rad_s: float = Field(0.03, ge=0)
-    reaction_delay_s: tuple[float, float] = (0.10, 0.25)
-    stop_delay_s: tuple[float, float] = (0.1, 0.3)
-    stop_margin_fraction: tuple[float, float] = (0.012, 0.035)
-    final_fraction: float = Field(0.05, gt=0, lt=1)
-    no_contact_speed_factor: float = Field(0.3, ge=0, le=1)
-    hold_s: float = Field(0.5, ge=0)
-
-    @model_validator(mode="after")
-    def _ranges(self) -> "ExpertConfig":
-        if self.speed_mps[1] * (1 + self.speed_modulation) > MAX_TCP_SPEED_MPS:
-            raise ValueError(f"speed_mps {self.speed_mps} with modulation {self.speed_modulation} exceeds the "
-                             f"{MAX_TCP_SPEED_MPS} m/s limit")
-        for name in ("speed_mps", "centre_gain_per_s", "centre_deadband_m", "yaw_gain_per_s", "lateral_noise_mps",
-                     "reaction_delay_s", "stop_delay_s", "stop_margin_fraction"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
-                raise ValueError(f"{name} must be a range 0 <= min <= max, got {(lo, hi)}")
-        if self.stop_margin_fraction[1] >= self.final_fraction:
-            raise ValueError(f"stop_margin_fraction {self.stop_margin_fraction} must lie inside final_fraction "
-                             f"{self.final_fraction}")
-        return self
+__all__ = ["ExpertCommand", "TactileServoExpert"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,100 +264,3 @@ class TactileServoExpert:
         """(16,) the current command as a cartesian vector (left pose, right pose, grippers)."""
         ee = np.concatenate([matrix_to_pose(self.targets["left"]), matrix_to_pose(self.targets["right"])])
         return cartesian_vector(ee, self.gripper)
-
-
-class ExpertPolicy(Policy):
-    """The expert behind the :class:`~vitac.runtime.policy_base.Policy` interface.
-
-    ``predict`` runs one expert step on the tactile image and returns a ``chunk_size``-step
-    chunk that extrapolates the current command at constant velocity (the expert re-plans at
-    every call, so execute only the first few actions); the completion of the chunk comes from
-    the expert's "eyes" (ground truth through ``arc_true``). The top image is not used.
-
-    The expert is meant to be called at every control step (its delays count calls). When the
-    caller executed several actions of a chunk between calls, the measured right TCP in
-    ``state`` is ahead of the expert's last target; if they differ by more than
-    :attr:`reanchor_distance_m` (or three steps of motion) the expert continues from the
-    measured pose instead, so it never commands the arm back.
-
-    Args:
-        expert: the :class:`TactileServoExpert`.
-        arc_true: callable returning the ground-truth arc position of the contact [m].
-        start: callable returning ``(seed, transform_tcp_to_world, gripper, p0, length_m)`` for
-            :meth:`TactileServoExpert.reset`, called at the first predict after :meth:`reset`.
-        chunk_size: actions per chunk (k).
-        clock: callable returning the observation time [s] (the sim clock); default: calls
-            counted at ``fps``.
-    """
-
-    state_space = "cartesian"
-    #: measured-vs-target distance above which the expert re-anchors at the measured pose [m].
-    reanchor_distance_m: float = 0.002
-
-    def __init__(self, expert: TactileServoExpert, arc_true: Callable[[], float],
-                 start: Callable[[], tuple], chunk_size: int = 10, clock: Callable[[], float] | None = None):
-        if chunk_size < 1:
-            raise InputError("chunk_size", ">= 1", repr(chunk_size))
-        self.expert, self.arc_true, self.start, self.clock = expert, arc_true, start, clock
-        self.chunk_size = int(chunk_size)
-        self.fps = expert.config.fps
-        self._fresh = True
-
-    @classmethod
-    def for_environment(cls, env, seed: int, config: ExpertConfig | None = None, chunk_size: int = 10,
-                        extractor: ContactExtractor | None = None) -> "ExpertPolicy":
-        """The expert policy for a :class:`~vitac.runtime.sim.env.SimEnvironment`.
-
-        Its "eyes" read ``env.truth().arc_length_m``, its clock is ``env.time_s``; it restarts
-        from the environment's measured TCP poses (``env.tcp_poses()``), commanding squeezed
-        grippers (opening 0).
-
-        Args:
-            env: the simulated environment (its tactile camera renders at ``env.pad``'s size).
-            seed: the expert's seed (imperfection draws).
-            config: expert parameters.
-            chunk_size: actions per chunk.
-            extractor: contact extractor (default: the project's defaults).
-        """
-        expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, config, extractor)
-        return cls(expert, lambda: env.truth().arc_length_m,
-                   lambda: (seed, env.tcp_poses(), np.zeros(2), env.p0, env.preset.length_m), chunk_size,
-                   clock=lambda: env.time_s)
-
-    def reset(self) -> None:
-        """Forget the episode; the next predict restarts the expert from the current poses."""
-        self._fresh = True
-
-    def predict(self, state: np.ndarray, top: np.ndarray, tactile: np.ndarray) -> PolicyOutput:
-        """Chunk (k, 16) and completion (k,) from the tactile image; ``state`` (16,) cartesian."""
-        ee, _ = split_cartesian(np.asarray(state, dtype=float))   # validates the (16,) state
-        if self._fresh:
-            self.expert.reset(*self.start())
-            self._fresh = False
-        measured = pose_to_matrix(ee[7:14])
-        target = self.expert.targets["right"]
-        gap = float(np.linalg.norm(measured[:3, 3] - target[:3, 3]))
-        if not self.expert.stopped and gap > max(self.reanchor_distance_m, 3 * self.expert.speed * self.expert.dt):
-            self.expert.targets["right"] = measured
-        ex = self.expert
-        cmd = ex.step(tactile, float(self.arc_true()), None if self.clock is None else float(self.clock()))
-        k, dt = self.chunk_size, ex.dt
-        actions = np.repeat(cmd.action[None, :], k, axis=0)
-        completion = np.full(k, cmd.completion)
-        if not cmd.stopped:
-            # extrapolate at constant velocity until the arc the expert believes it reaches
-            # hits its stop point; hold there (completion 1) for the rest of the chunk
-            right = cmd.transform_tcp_to_world["right"]
-            normal = (right[:3, :3] @ ex.transform_pad_to_tcp[:3, :3])[:, 2]
-            for i in range(1, k):
-                arc_i = ex.arc_estimate + ex.speed * dt * i
-                if arc_i >= ex.stop_arc_m:
-                    actions[i:] = actions[i - 1]
-                    completion[i:] = 1.0
-                    break
-                m = right.copy()
-                m[:3, 3] += cmd.velocity * dt * i
-                m[:3, :3] = rotation_about_axis(normal, cmd.yaw_rate * dt * i) @ right[:3, :3]
-                actions[i, 7:14] = matrix_to_pose(m)
-                completion[i] = min(arc_i / ex.stop_arc_m, 0.99)
-        return PolicyOutput(actions=actions.astype(np.float64), completion=completion.astype(np.float64))

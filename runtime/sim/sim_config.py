@@ -15,7 +15,7 @@ from pydantic import Field, model_validator
 from vitac.runtime.config import ConfigModel
 from vitac.runtime.tactile import TactilePad
 
-__all__ = ["SimConfig", "SimRobotConfig"]
+__all__ = ["SimConfig", "SimRobotConfig", "sim_config_for"]
 
 
 class SimRobotConfig(ConfigModel):
@@ -161,3 +161,17 @@ class SimConfig(ConfigModel):
     def servo_period_s(self) -> float:
         """Physics/servo period in [s]."""
         return self.robot.servo_period_s
+
+
+def sim_config_for(image_size: int = 480, tactile_size: int | None = None, base: SimConfig | None = None) -> SimConfig:
+    """A :class:`SimConfig` rendering the top camera at ``image_size`` and the tactile image at ``tactile_size``.
+
+    Args:
+        image_size: top image side [px].
+        tactile_size: tactile image side [px] (default ``image_size``); the pad's metric extent is kept.
+        base: configuration to start from (default :class:`SimConfig`).
+    """
+    base = base if base is not None else SimConfig()
+    t = int(tactile_size if tactile_size is not None else image_size)
+    pad: TactilePad = base.pad.resized(t, t)
+    return base.model_copy(update={"pad": pad, "top_size_px": (int(image_size), int(image_size))})

@@ -3,10 +3,10 @@
 :class:`TracingWorld` owns the object's seeded layout and its grasp state and advances them
 per servo step from the TCP poses and gripper openings (the mechanics are in
 :mod:`vitac.runtime.sim.mechanics`); it renders the top camera and the tactile image and
-reports the ground truth (:class:`SimTruth`). It knows nothing about joints: the simulated
-robot (:mod:`vitac.runtime.sim.robot`) and the environment (:mod:`vitac.runtime.sim.env`)
-turn joint commands into the TCP poses it is stepped with. Mechanism-level, not a physics
-engine (see ``docs/simulator.md``).
+reports the ground truth (:class:`~vitac.runtime.sim.truth.SimTruth`). It knows nothing
+about joints: the simulated robot (:mod:`vitac.runtime.sim.robot`) and the environment
+(:mod:`vitac.runtime.sim.env`) turn joint commands into the TCP poses it is stepped with.
+Mechanism-level, not a physics engine (see ``docs/simulator.md``).
 
 Frames: world = robot base, table at ``z = 0``. Right pad frame from the TCP with
 ``transform_pad_to_tcp`` (default: the kinematics' default pad mount). The left TCP is the
@@ -27,91 +27,18 @@ from vitac.runtime.sim.objects import ObjectPreset, get_preset
 from vitac.runtime.sim.render_tactile import TactileRenderer
 from vitac.runtime.sim.render_top import TopRenderer, TopScene
 from vitac.runtime.sim.sim_config import SimConfig, SimRobotConfig
+from vitac.runtime.sim.truth import COLLISION_KINDS, SimTruth
 from vitac.runtime.spaces import ARMS
 from vitac.runtime.tactile import TactilePad
 from vitac.runtime.transforms import pose_to_matrix
 
-__all__ = ["SimConfig", "SimRobotConfig", "SimTruth", "TracingWorld", "COLLISION_KINDS", "DEFAULT_PAD_MOUNT"]
+__all__ = ["SimConfig", "SimRobotConfig", "TracingWorld", "DEFAULT_PAD_MOUNT"]
 
 #: The kinematics' default pad mount ``transform_pad_to_tcp`` (pose 7-vector), duplicated here
 #: so the world does not need Pinocchio; ``vitac.runtime.kinematics`` is the reference.
 DEFAULT_PAD_MOUNT: tuple[float, ...] = (0.0, 0.0, 0.0, 0.5, -0.5, 0.5, -0.5)
 
-#: Collision kinds a world can report (``SimTruth.collision``).
-COLLISION_KINDS = ("gripper_gripper", "table_left", "table_right", "joint_limit")
-
 _CAMERA_TOP, _CAMERA_TACTILE = 1, 2
-
-
-@dataclasses.dataclass(frozen=True)
-class SimTruth:
-    """Ground truth of the world at one instant (what no sensor reports).
-
-    Attributes:
-        time_s: sim time [s].
-        object: preset name; kind: ``"1d"`` / ``"2d"``.
-        arc_length_m: arc length ``s`` of the contact from ``p_0`` along the object [m].
-        length_m: object length ``L`` [m].
-        completion_true: ``s / L`` [-].
-        contact_present: the object touches the sensing region (an imprint is rendered).
-        offset_m: signed distance of the object's centre line from the pad centre, toward
-            the finger opening (``+v``) [m].
-        angle_rad: in-pad direction of the object w.r.t. ``+u`` in (-pi/2, pi/2] [rad].
-        contact_uv_px: true contact pixel (2,) [px] of the tactile image (the visible
-            imprint's centroid, see :func:`~vitac.runtime.sim.mechanics.imprint_centre`);
-            NaN without contact.
-        contact_pad_m: the same point in the pad frame ``(x, y)`` (2,) [m] (NaN without contact).
-        contact_world: the same point in the world (3,) [m] (NaN without contact).
-        p0: the fixed point (3,) [m].
-        holding: the right gripper still holds the object.
-        dropped: the object was lost before its end (slipped out of the sensing region, or a
-            gripper opened).
-        over_traced: the free end passed through the fingers (grasp lost at the end).
-        collision: the first collision (one of :data:`COLLISION_KINDS`) or None.
-        taut: the traced segment is taut (False after moving back toward ``p_0``).
-        drift_m: accumulated 2D hem drift toward the finger opening [m].
-        remaining_m: object length not yet pulled past the pad centre ``max(0, L - s_c)`` [m].
-        event: why the grasp ended / what collided, in words ("" while all is well).
-        snag_m: accumulated sudden shifts from snags along ``+v`` [m] (see
-            :func:`~vitac.runtime.sim.layout.sample_snags`).
-    """
-
-    time_s: float
-    object: str
-    kind: str
-    arc_length_m: float
-    length_m: float
-    completion_true: float
-    contact_present: bool
-    offset_m: float
-    angle_rad: float
-    contact_uv_px: np.ndarray
-    contact_pad_m: np.ndarray
-    contact_world: np.ndarray
-    p0: np.ndarray
-    holding: bool
-    dropped: bool
-    over_traced: bool
-    collision: str | None
-    taut: bool
-    drift_m: float
-    remaining_m: float
-    event: str = ""
-    snag_m: float = 0.0
-
-    def to_dict(self) -> dict[str, float | np.ndarray]:
-        """Numeric fields for an episode's ``/sim`` group (booleans as 0/1, collision as 0/1)."""
-        out: dict[str, float | np.ndarray] = {}
-        for k, v in dataclasses.asdict(self).items():
-            if k in ("object", "kind", "event"):
-                continue
-            if k == "collision":
-                out[k] = float(v is not None)
-            elif isinstance(v, (bool, np.bool_)):
-                out[k] = float(v)
-            else:
-                out[k] = v
-        return out
 
 
 class TracingWorld:

@@ -17,7 +17,7 @@ from vitac.runtime.evaluation.outcome import OUTCOMES, TrialResult, wilson_inter
 from vitac.runtime.evaluation.run import run_evaluation
 from vitac.runtime.evaluation.seeds import EVAL_SEED_SALT, trial_seed, trial_seeds
 from vitac.runtime.evaluation.table import evaluation_table
-from vitac.runtime.sim.collect import episode_seed
+from vitac.runtime.sim.seeds import episode_seed
 
 IMAGE = 64
 #: Two objects x two trials of the scripted expert: the shared evaluation of this module.

@@ -10,7 +10,8 @@ from vitac.cli import main
 from vitac.runtime.episode import Episode, list_episodes
 from vitac.runtime.errors import EpisodeError
 from vitac.runtime.kinematics import YumiKinematics
-from vitac.runtime.sim.collect import _jobs, collect, episode_seed, evaluate_expert
+from vitac.runtime.sim.collect import _jobs, collect, evaluate_expert
+from vitac.runtime.sim.seeds import episode_seed
 from vitac.runtime.spaces import cartesian_vector
 
 SIZES = dict(image_size=48, tactile_size=96)

@@ -1,4 +1,4 @@
-"""Tests of the scripted tactile-servo expert (runtime/sim/expert.py)."""
+"""Tests of the scripted tactile-servo expert (runtime/sim/expert*.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,10 +8,14 @@ from pydantic import ValidationError
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.errors import InputError
 from vitac.runtime.evaluation.outcome import Outcome
-from vitac.runtime.sim.collect import episode_seed, run_expert_episode, sim_config_for
 from vitac.runtime.sim.env import SimEnvironment
-from vitac.runtime.sim.expert import MAX_TCP_SPEED_MPS, ExpertConfig, ExpertPolicy, TactileServoExpert
+from vitac.runtime.sim.expert import TactileServoExpert
+from vitac.runtime.sim.expert_config import MAX_TCP_SPEED_MPS, ExpertConfig
+from vitac.runtime.sim.expert_episode import run_expert_episode
+from vitac.runtime.sim.expert_policy import ExpertPolicy
 from vitac.runtime.sim.objects import SEEN_OBJECTS
+from vitac.runtime.sim.seeds import episode_seed
+from vitac.runtime.sim.sim_config import sim_config_for
 from vitac.runtime.sim.world import TracingWorld
 from vitac.runtime.transforms import rotation_about_axis
 
@@ -148,7 +152,7 @@ def test_expert_policy_returns_a_valid_chunk():
 
 def test_expert_policy_traces_closed_loop_executing_chunks():
     """Executing 5-action chunks of the expert policy through IK traces the shoelace to its end."""
-    from vitac.runtime.sim.collect import _interpolate_and_step
+    from vitac.runtime.sim.expert_episode import _interpolate_and_step
     from vitac.runtime.spaces import split_cartesian
     from vitac.runtime.transforms import pose_to_matrix
 
