@@ -7,17 +7,19 @@ TORCH_SPEC ?= torch==2.13.0
 
 .PHONY: test demo setup setup-runtime system-deps sim-model ablation clean
 
+# -qq on the editable installs: setuptools prints an "Editable installation" notice for every
+# package-dir-mapped editable install (vitac.runtime -> runtime/); errors still show.
 $(VENV)/.installed: pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip setuptools wheel
 	$(VENV)/bin/pip install -q "$(TORCH_SPEC)"
-	$(VENV)/bin/pip install -q -e '.[train,dev]'
+	$(VENV)/bin/pip install -qq -e '.[train,dev]'
 	touch $@
 
 $(RUNTIME_VENV)/.installed: pyproject.toml
 	test -x $(RUNTIME_VENV)/bin/python || $(PYTHON) -m venv $(RUNTIME_VENV)
 	$(RUNTIME_VENV)/bin/pip install -q --upgrade pip
-	$(RUNTIME_VENV)/bin/pip install -q -e .
+	$(RUNTIME_VENV)/bin/pip install -qq -e .
 	touch $@
 
 setup: $(VENV)/.installed
