@@ -20,6 +20,7 @@ robot:                             # vitac.runtime.robots.egm.EgmConfig + camera
   ports: {left: 6511, right: 6512} # one EGM channel per arm (UDP), 4 ms sample time
   feedback_timeout_s: 0.05
   rws_url: http://192.168.125.1    # grippers over RWS; omit to hold the grasp as it is
+  rws_timeout_s: 1.0               # every RWS request: a silent controller faults, never hangs
   object: shoelace
   object_kind: 1d
   cameras:

@@ -22,6 +22,7 @@ class RobotState:
         joint_velocities: (14,) [rad/s].
         gripper: (2,) openings (left, right) [m].
         connected: False when the link to the robot controller is lost.
+        reason: why it is not connected ("" when it is), for the fault message.
     """
 
     timestamp: float
@@ -29,6 +30,7 @@ class RobotState:
     joint_velocities: np.ndarray
     gripper: np.ndarray
     connected: bool = True
+    reason: str = ""
 
 
 class Robot(abc.ABC):
@@ -52,6 +54,17 @@ class Robot(abc.ABC):
     @abc.abstractmethod
     def command_grippers(self, openings: np.ndarray) -> np.ndarray:
         """Command gripper openings (2,) [m]; returns what was sent after clipping."""
+
+    def reanchor(self) -> None:
+        """Start the next command from the measured state, not from the last one sent (a run begins).
+
+        A backend that limits each command's step from the previous command must forget the
+        previous run's commands here: the arm may have been moved since. No-op where nothing
+        is remembered (the simulator).
+
+        Raises:
+            ControllerError: there is no fresh measurement to start from.
+        """
 
     def connect(self) -> None:
         """Open the link to the robot (no-op where there is none)."""

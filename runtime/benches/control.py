@@ -26,6 +26,15 @@ client does: the loop stalls for one inference at every chunk boundary):
   wall clock;
 - ``*_inference``: onnxruntime time per chunk [ms].
 
+Motion safety, measured on the commands sent (lockstep simulator, no model, ~1 s each):
+
+- ``streamed_tcp_speed_max_<request>_<arm>``: the fastest TCP of the commands actually sent to
+  the robot (finite differences of FK of consecutive servo commands) while a drifting
+  policy asks 0.3 m/s or 2 m/s of the right TCP [m/s]; target <= ``max_tcp_speed_mps``
+  (0.4), every tick, both TCPs (:mod:`vitac.runtime.control.stream_guard`);
+  ``stream_guard_scaled_ticks_<request>``: the ticks whose step the guard shortened;
+- ``stream_guard_cost_per_tick``: the per-tick guard (joint range + TCP speed) [us].
+
 Baseline ``platform_floor_*``: the same figures for a bare 250 Hz ``SCHED_FIFO`` sleep loop
 in a fresh interpreter that does nothing else: what the OS (or VM) delivers at all. On a
 cloud VM it misses by milliseconds now and then (the hypervisor), so ``async_process`` can
@@ -49,7 +58,7 @@ from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
 from vitac.runtime.errors import ModelError
 from vitac.runtime.policy_base import Policy, PolicyOutput
 
-__all__ = ["run", "SwayPolicy"]
+__all__ = ["run", "SwayPolicy", "DriftPolicy", "streamed_tcp_speed", "stream_guard_cost_us"]
 
 
 
@@ -173,6 +182,82 @@ def _mode(model_policy: Policy, mode: str, seconds: float, tmp: Path) -> dict:
         c.close()
 
 
+class DriftPolicy(Policy):
+    """Cartesian policy asking the right TCP to drift at ``speed`` [m/s] along -y (state as the chunk's base)."""
+
+    state_space, chunk_size, fps = "cartesian", 20, 30.0
+
+    def __init__(self, speed: float):
+        self.speed = float(speed)
+
+    def predict(self, state, top, tactile) -> PolicyOutput:
+        a = np.repeat(np.asarray(state, float)[None], self.chunk_size, axis=0)
+        a[:, 8] -= self.speed * (np.arange(self.chunk_size) + 1) / self.fps
+        return PolicyOutput(a, np.zeros(self.chunk_size))
+
+
+def streamed_tcp_speed(request_mps: float, seconds: float = 1.0) -> dict:
+    """Max TCP speed of every command sent to the (simulated) robot for a ``request_mps`` [m/s] drift,
+    per arm [m/s], and the stream guard's counts (lockstep, so the figure is the same on any machine)."""
+    from vitac.runtime.control import TraceParams, build_sim_controller
+    from vitac.runtime.robot import Robot
+
+    class _Log(Robot):
+        def __init__(self, inner):
+            self.inner, self.sent, self.servo_period = inner, [], inner.servo_period
+
+        def read_state(self):
+            return self.inner.read_state()
+
+        def command_joints(self, positions, velocities=None):
+            self.sent.append(np.array(positions, float))
+            return self.inner.command_joints(positions, velocities)
+
+        def command_grippers(self, openings):
+            return self.inner.command_grippers(openings)
+
+    with tempfile.TemporaryDirectory(prefix="vitac-bench-speed-") as tmp:
+        c = build_sim_controller("cable", model=DriftPolicy(request_mps), episodes_dir=tmp, realtime=False,
+                                 image_size=64, config={"contact_lost_frames": 10 ** 6, "record": False})
+        env = c.plant.env
+        log = _Log(env.robot)
+        c.plant.begin = lambda seed, label=None: (env.reset(seed), setattr(c.plant, "robot", log))
+        try:
+            summary = c.run_episode(TraceParams(max_duration_s=seconds), timeout=120)
+            poses = np.array([c.kin.ee_pose(q) for q in log.sent])
+        finally:
+            c.close()
+    speed = {arm: float((np.linalg.norm(np.diff(poses[:, 7 * i:7 * i + 3], axis=0), axis=1) / 0.004).max())
+             for i, arm in enumerate(("left", "right"))}
+    return {"speed": speed, "ticks": len(log.sent), "guard": summary.timing.get("stream_guard", {})}
+
+
+def stream_guard_cost_us(ticks: int = 2000) -> np.ndarray:
+    """Per-tick cost of the stream's guards [us]: a guarded and an unguarded streamer on the same motion."""
+    from vitac.runtime.control import ControllerConfig
+    from vitac.runtime.control.streaming import JointStreamer, streamer_limits
+    from vitac.runtime.kinematics import YumiKinematics
+
+    kin = YumiKinematics()
+    limits = streamer_limits(kin, ControllerConfig())
+    costs = []
+    for guard in (limits["tcp_guard"], None):
+        s = JointStreamer(**{**limits, "tcp_guard": guard})
+        q = kin.ready_posture()
+        s.reset(q)
+        times = np.empty(ticks)
+        for k in range(ticks):
+            if k % 8 == 0:
+                q = q.copy()
+                q[7:11] += 0.02 * np.sin(k / 80.0)  # a fast joint sway: the guard scales often
+                s.set_target(q, np.zeros(14), arrival_s=1 / 30)
+            t = time.perf_counter()
+            s.update()
+            times[k] = time.perf_counter() - t
+        costs.append(times)
+    return (costs[0] - np.median(costs[1])) * 1e6
+
+
 def run(options: BenchOptions) -> BenchReport:
     """Run the bench (module docstring)."""
     from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
@@ -218,6 +303,16 @@ def run(options: BenchOptions) -> BenchReport:
                                    of=int(fp.size), source="bare SCHED_FIFO sleep loop, same machine, same run"))
     report.baselines.append(summarise("platform_floor_period_deviation", np.abs(fp - period), "ms"))
     report.baselines.append(figure("platform_floor_max_gap", float(fp.max()), "ms"))
+    cap = 0.4
+    for request in (0.3, 2.0):
+        _log(f"streamed TCP speed: a {request:g} m/s request, lockstep")
+        r = streamed_tcp_speed(request)
+        for arm, v in r["speed"].items():
+            report.results.append(figure(f"streamed_tcp_speed_max_{request:g}mps_request_{arm}", v, "m/s",
+                                         target=f"<= {cap} (max_tcp_speed_mps), every tick", of=r["ticks"]))
+        report.results.append(figure(f"stream_guard_scaled_ticks_{request:g}mps_request",
+                                     r["guard"].get("speed_scaled_ticks", 0), "count", of=r["ticks"]))
+    report.results.append(summarise("stream_guard_cost_per_tick", stream_guard_cost_us(), "us"))
     a, s_ = results["async_process"]["periods_ms"], results["sync"]["periods_ms"]
     report.baselines.append(figure("sync_max_gap", float(s_.max()), "ms", source="measured in this run"))
     report.baselines.append(figure("async_thread_max_gap", float(results["async_thread"]["periods_ms"].max()), "ms",

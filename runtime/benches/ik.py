@@ -6,7 +6,10 @@ down, follows a trajectory in the tracing corridor whose targets are 1 to 13 mm 
 left TCP holds the object end with 0 to 1 mm of jitter. Each dual-arm solve starts from the
 previous solution. Cold: both arms solved from the ready posture to random pointing-down
 targets in front of the robot (position box and +-0.3 rad tilt as the tests). Also timed:
-forward kinematics of both TCPs and one arm's manipulability.
+forward kinematics of both TCPs and one arm's manipulability, and the capsule collision check
+the controller runs on every solution before streaming it
+(:mod:`vitac.runtime.kinematics.collision`, on the warm trajectory's solutions; in [us] and as
+a fraction of the median warm solve; the numpy fallback as a baseline when coal is in use).
 
 Baselines: pink + daqp (an established QP-based IK) on the same two-frame YuMi problem,
 0.39 ms median, as stated in issue 2 (measured on this machine, not re-run here: pink is
@@ -24,6 +27,7 @@ import pinocchio as pin
 
 from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise, time_calls
 from vitac.runtime.kinematics import YumiKinematics
+from vitac.runtime.kinematics.collision import CollisionModel
 
 __all__ = ["run", "tracing_trajectory"]
 
@@ -105,7 +109,7 @@ def run(options: BenchOptions) -> BenchReport:
     q = kin.ready_posture()
     for t in warm_targets[:200]:                              # warm-up, also walks onto the trajectory
         q = kin.solve_ik(t, q).q
-    times, iters, ok, pos_err = [], [], 0, []
+    times, iters, ok, pos_err, solutions = [], [], 0, [], []
     for t in warm_targets[200:]:
         t0 = time.perf_counter()
         res = kin.solve_ik(t, q)
@@ -114,6 +118,7 @@ def run(options: BenchOptions) -> BenchReport:
         ok += res.success
         pos_err.append(res.position_error_m)
         q = res.q
+        solutions.append(q)
     warm = summarise("dual_arm_warm_solve", times, "ms", iterations_median=float(np.median(iters)),
                      iterations_max=int(np.max(iters)))
     report.results.append(warm)
@@ -161,6 +166,27 @@ def run(options: BenchOptions) -> BenchReport:
     report.results.append(summarise("forward_both_tcps", time_calls(lambda: kin.forward(ready), n_small), "ms"))
     report.results.append(summarise("manipulability_one_arm",
                                     time_calls(lambda: kin.manipulability(ready, "right"), n_small), "ms"))
+    collision = CollisionModel(kin)
+    for q_sol in solutions[:3]:                                # warm-up
+        collision.check(q_sol)
+    check_us = []
+    for q_sol in solutions:
+        t0 = time.perf_counter()
+        collision.check(q_sol)
+        check_us.append((time.perf_counter() - t0) * 1e6)
+    check = summarise("collision_check", check_us, "us", pairs=len(collision.pairs), capsules=len(collision.names),
+                      backend=collision.backend)
+    if collision.backend != "numpy":                             # the portable fallback, for comparison
+        fallback = CollisionModel(kin, backend="numpy")
+        ref_us = []
+        for q_sol in solutions[:max(len(solutions) // 5, 10)]:
+            t0 = time.perf_counter()
+            fallback.check(q_sol)
+            ref_us.append((time.perf_counter() - t0) * 1e6)
+        report.baselines.append(summarise("collision_check_numpy", ref_us, "us", source="measured in this run"))
+    report.results.append(check)
+    report.results.append(figure("collision_check_vs_warm_solve", check["median"] * 1e-3 / warm["median"], "x",
+                                 note="collision check median / dual-arm warm solve median"))
     report.baselines.append({"name": "pink_daqp_dual_arm_solve", "unit": "ms", "median": PINK_DAQP_MEDIAN_MS,
                              "source": "issue 2 (measured on this machine)"})
     return report

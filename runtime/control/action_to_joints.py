@@ -11,6 +11,9 @@ are converted to joint angles before being executed"):
    from the current state), joint limits respected, and check the residual;
    ``joint`` space: clip into the joint limits and scale the joint step so the TCP speed
    limit holds;
+   both: check the joint target's capsule clearances (arm vs arm, body, table;
+   :mod:`vitac.runtime.kinematics.collision`) against ``collision_margin_m`` — a fault
+   naming the pair, never a streamed collision;
 3. velocity feed-forward from the chunk: the (clamped) step to the *next* action as a
    Cartesian twist ``[v; w]`` mapped through the damped pseudo-inverse of the arm Jacobian,
    ``dq = J^T (J J^T + mu^2 I)^-1 [v; w]``, so Ruckig passes through the waypoint at speed.
@@ -25,6 +28,7 @@ from vitac.runtime.control.config import ControllerConfig
 from vitac.runtime.control.speed_clamp import clamp_pose_step
 from vitac.runtime.control.states import ControllerFault, Fault, FaultKind
 from vitac.runtime.errors import InputError
+from vitac.runtime.kinematics.collision import CollisionModel, CollisionReport
 from vitac.runtime.spaces import ARMS
 from vitac.runtime.transforms import canonical_quaternion, pose_to_matrix, rotation_vector_between
 
@@ -83,6 +87,11 @@ class ActionToJoints:
         self._hold_pose: np.ndarray | None = None
         #: policy steps whose TCP targets the separation guard pushed apart.
         self.separation_clamps = 0
+        #: the capsule model checking every target (None when ``collision_margin_m`` is None).
+        self.collision: CollisionModel | None = (
+            CollisionModel(kinematics, table_z_m=config.table_z_m) if config.collision_margin_m is not None else None)
+        #: the smallest clearance of the targets of this run (None before one is checked).
+        self.min_clearance: CollisionReport | None = None
 
     def reset(self, q_measured: np.ndarray, gripper: np.ndarray) -> None:
         """Start of a run: the previous command is the measured state (the holding arm holds it)."""
@@ -91,6 +100,7 @@ class ActionToJoints:
         self._prev_pose = self.kin.ee_pose(q)
         self._hold_pose = self._prev_pose.copy()
         self._gripper0 = np.asarray(gripper, dtype=float).copy()
+        self.min_clearance = None
 
     @property
     def previous_q(self) -> np.ndarray:
@@ -119,6 +129,21 @@ class ActionToJoints:
                              f"{arm} TCP target {np.round(p, 4).tolist()} m is outside the workspace box "
                              f"{list(self.config.workspace_min_m)}..{list(self.config.workspace_max_m)} m",
                              arm=arm, position=p.tolist())
+
+    def _check_collision(self, q: np.ndarray) -> None:
+        """Fault ``collision`` when a capsule pair of the target ``q`` (14,) [rad] is closer than the margin."""
+        if self.collision is None:
+            return
+        r = self.collision.check(q)
+        if self.min_clearance is None or r.distance_m < self.min_clearance.distance_m:
+            self.min_clearance = r
+        margin = self.config.collision_margin_m
+        if r.distance_m < margin:
+            a, b = r.pair
+            raise _fault(FaultKind.COLLISION,
+                         f"joint target would bring {a} and {b} {r.distance_m * 1e3:.1f} mm apart "
+                         f"(capsule clearance; margin {margin * 1e3:.1f} mm)",
+                         pair=[a, b], distance_m=r.distance_m, margin_m=margin)
 
     # ------------------------------------------------------------------ mapping
     def _clamped_poses(self, target: np.ndarray, previous: np.ndarray) -> tuple[np.ndarray, float, bool]:
@@ -188,7 +213,9 @@ class ActionToJoints:
 
         Raises:
             ControllerFault: non-finite action (``non_finite_output``), TCP target outside the
-                workspace (``workspace_limit``), IK failed or residual too large (``ik_failure``).
+                workspace (``workspace_limit``), IK failed or residual too large (``ik_failure``),
+                the solution's capsules closer than ``collision_margin_m`` (``collision``, data
+                ``pair``, ``distance_m``, ``margin_m``).
         """
         a = self._check_action(action, "action")
         nxt = None if next_action is None else np.asarray(next_action, dtype=float)
@@ -218,6 +245,7 @@ class ActionToJoints:
                          position_error_m=ik.position_error_m, rotation_error_rad=ik.rotation_error_rad,
                          arms=list(ik.failed_arms))
         q = np.clip(ik.q, self.lower, self.upper)
+        self._check_collision(q)
         next_pose = None
         if nxt is not None:
             nt = nxt[:14].copy()
@@ -253,6 +281,7 @@ class ActionToJoints:
                     break
                 scale *= self.config.max_tcp_speed_mps / v * 0.999
         self._check_workspace(pose)
+        self._check_collision(q_t)
         dq = np.zeros(14)
         if nxt is not None:
             dq = np.clip(nxt[:14], self.lower, self.upper) - q_t

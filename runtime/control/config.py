@@ -35,6 +35,21 @@ Defaults and how they were chosen:
   a quarter of the alert level, where IK steps become large and ill-conditioned.
 - Servo rate 250 Hz (ABB EGM's 4 ms cycle); Ruckig acceleration/jerk limits are ours (the
   YuMi description gives none, see ``shared/reference/yumi-kinematics.md``).
+- ``max_tcp_speed_mps`` and ``max_tcp_angular_speed_radps`` hold for every streamed servo
+  command, not only the 30 Hz waypoints (:mod:`vitac.runtime.control.stream_guard`).
+- Servo timing, ``max_servo_gap_s = 0.02`` and ``max_missed_deadlines = 5`` (a miss: a
+  period over ``deadline_factor = 1.5`` periods, 6 ms). While no command comes, the robot's
+  servo is left on a stale EGM reference, outside our jerk limits, and the stream then
+  resumes where it left off: a stop-and-go of the arm. At the 0.4 m/s cap a TCP covers 1.6 mm per 4 ms
+  period, so a 20 ms gap (five periods) is an 8 mm hitch, the largest we accept once;
+  the old 100 ms was 40 mm. Both stay far below EGM's own communication timeout
+  (the ``CommTimeout`` argument of ``EGMSetupUC``, 1 s by default), after which the robot leaves EGM by
+  itself: the controller must have stopped in control long before. Five misses in any
+  second (2 % of the periods, up from 25 = 10 %) tolerate a rare scheduler hiccup of a
+  real-time servo process (its bench target is none) but fault a loop that has started
+  to stutter. The simulator's wall-clock paths do not fault on timing (``vitac serve
+  --sim`` without a config sets ``deadline_fault = false``; the bench and the real-time
+  tests do too); the simulated clock has no jitter.
 """
 from __future__ import annotations
 
@@ -84,14 +99,26 @@ class ControllerConfig(ConfigModel):
             apart along the line between them [m]; None = off. YuMi's gripper bodies touch at
             about 45 mm between TCPs (the simulator's collision distance), so 0.05 m leaves
             5 mm; the tracing start pinches the object ~60 mm from the holding gripper.
+        collision_margin_m: capsule collision check of every IK solution before it is
+            streamed (:mod:`vitac.runtime.kinematics.collision`: arm vs arm, body and table): a
+            clearance below this faults ``collision`` naming the pair [m]; None = off. 5 mm:
+            the IK residual accepted (3 mm) plus 2 mm for calibration and tracking; the
+            stream between two checked 30 Hz targets leaves their chord by under 0.1 mm (13 mm
+            steps), and the capsules already bound the links. Not more: with the TCP guard at
+            its 50 mm and the grippers side by side (the tracing start), the holding forearm's
+            end and the sliding gripper keep 8.3 mm of capsule clearance (the smallest over
+            ``vitac eval --objects all --trials 3``); 10 mm would fault legal traces.
+        table_z_m: height of the table plane in the robot base frame [m] (the collision check's
+            floor; the bundled URDF's base frame has the table surface at z = 0).
         workspace_min_m: lower corner of the allowed TCP box in the robot base frame [m].
         workspace_max_m: upper corner of the allowed TCP box [m].
         contact_lost_frames: consecutive tactile frames without contact that fault.
         stale_timeout_s: a camera frame older than this faults [s].
         frozen_frames: consecutive byte-identical frames of a stream that fault.
         deadline_factor: a servo period longer than this many nominal periods is a miss.
-        max_missed_deadlines: misses within one second that fault.
-        max_servo_gap_s: a single servo gap longer than this faults [s].
+        max_missed_deadlines: more misses than this within one second fault.
+        max_servo_gap_s: a single servo gap longer than this faults [s] (see the module
+            docstring for both defaults).
         deadline_fault: whether missed deadlines fault (off only for the sync comparison).
         manipulability_lambda_w: warning below ``lambda_w * w_max`` (paper IV-B).
         manipulability_floor_ratio: fault below ``ratio * w_max``.
@@ -147,14 +174,16 @@ class ControllerConfig(ConfigModel):
     max_joint_acceleration_radps2: float = Field(8.0, gt=0.0)
     max_joint_jerk_radps3: float = Field(80.0, gt=0.0)
     min_tcp_separation_m: float | None = Field(0.05, gt=0.0)
+    collision_margin_m: float | None = Field(0.005, ge=0.0, le=0.1)
+    table_z_m: float = Field(0.0, ge=-1.0, le=1.0)
     workspace_min_m: tuple[float, float, float] = (0.05, -0.6, 0.0)
     workspace_max_m: tuple[float, float, float] = (0.8, 0.6, 0.7)
     contact_lost_frames: int = Field(10, ge=1)
     stale_timeout_s: float = Field(0.2, gt=0.0)
     frozen_frames: int = Field(30, ge=2)
     deadline_factor: float = Field(1.5, gt=1.0)
-    max_missed_deadlines: int = Field(25, ge=1)
-    max_servo_gap_s: float = Field(0.1, gt=0.0)
+    max_missed_deadlines: int = Field(5, ge=1)
+    max_servo_gap_s: float = Field(0.02, gt=0.0)
     deadline_fault: bool = True
     manipulability_lambda_w: float = Field(0.2, gt=0.0, lt=1.0)
     manipulability_floor_ratio: float = Field(0.05, ge=0.0, lt=1.0)

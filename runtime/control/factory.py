@@ -169,11 +169,11 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
                               "'hold' with controller.servo_process (no RWS calls in the servo loop)")
         servo = ServoProcess(**streamer_limits(kin, cfg), cpus=cfg.servo_cpus, priority=cfg.servo_priority,
                              robot={"kind": "egm", "config": egm.model_dump(mode="json"), "lower": kin.lower,
-                                    "upper": kin.upper},
+                                    "upper": kin.upper, "velocity_limit": kin.velocity_limit},
                              start_timeout_s=egm.connect_timeout_s + 20.0)
         robot = ServoRobot(servo, gripper=egm.gripper_assumed_m, feedback_timeout_s=egm.feedback_timeout_s)
     else:
-        robot = EgmRobot(egm, kin.lower, kin.upper)
+        robot = EgmRobot(egm, kin.lower, kin.upper, velocity_limit=kin.velocity_limit)
     cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),
                                   fps=c.get("fps")) for name, c in cams.items()}
     plant = HardwarePlant(robot, cameras, object_name=obj, object_kind=kind)

@@ -163,6 +163,12 @@ class HardwarePlant(Plant):
         return time.monotonic()
 
     def begin(self, seed: int, object_label: str | None = None) -> None:
+        """A run begins from the measured state: the robot's command reference is re-anchored there.
+
+        Raises:
+            ControllerError: no fresh robot feedback (the run is refused, nothing moves).
+        """
+        self.robot.reanchor()
         if object_label:
             self.object_name = object_label
 

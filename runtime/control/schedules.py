@@ -195,7 +195,8 @@ class RunSchedule:
                 with run.lock:
                     run.servo_rows(rows)
             elif not run.streamer.alive:
-                run.trip(Fault(FaultKind.LINK_LOST, "the servo process died"))
+                why = run.streamer.failure()
+                run.trip(Fault(FaultKind.LINK_LOST, "the servo process died" + (f": {why}" if why else "")))
                 run.phase = RunPhase.DONE
                 return
             time.sleep(PLANT_POLL_S)

@@ -13,6 +13,13 @@ why a process, and the protocol, are in its module docstring). The child:
    messages, read the robot's feedback, one Ruckig update, send the command (when it owns
    the robot), one ring row (:mod:`~vitac.runtime.control.servo_ring`).
 
+When it owns the robot, every ``reset`` and ``resume`` re-anchors the robot's command
+reference at the newest measurement (:meth:`~vitac.runtime.robots.egm.EgmRobot.reanchor`),
+so a run starts from where the arm is, not where the last run left it. Errors keep their
+message: why the link is down (the robot's ``RobotState.reason``), a robot call that
+raised, or the exception that ended the loop (a Ruckig error) go to the ring's failure
+slot before the row that shows them, and :meth:`ServoProcess.failure` reads it.
+
 It exits on ``quit``, when the pipe closes, or when its parent has died. This module is
 not imported by :mod:`vitac.runtime.control`, so ``python -m`` runs it fresh.
 """
@@ -29,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.pacer import Pacer
-from vitac.runtime.control.servo_ring import ring_arrays, write_row
+from vitac.runtime.control.servo_ring import failure_arrays, ring_arrays, write_failure, write_row
 from vitac.runtime.errors import ControllerError
 
 __all__ = ["main"]
@@ -43,7 +50,9 @@ def _child_robot(spec: dict[str, Any] | None):
         raise ControllerError(f"servo process: unknown robot kind {spec.get('kind')!r} (expected 'egm')")
     from vitac.runtime.robots.egm import EgmConfig, EgmRobot
 
-    robot = EgmRobot(EgmConfig(**spec["config"]), np.asarray(spec["lower"]), np.asarray(spec["upper"]))
+    vlim = spec.get("velocity_limit")
+    robot = EgmRobot(EgmConfig(**spec["config"]), np.asarray(spec["lower"]), np.asarray(spec["upper"]),
+                     velocity_limit=None if vlim is None else np.asarray(vlim))
     robot.connect()
     return robot
 
@@ -60,8 +69,16 @@ def _lock_memory() -> bool:
         return False
 
 
-def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[str, Any]) -> None:
-    """The child: drain messages, one Ruckig update, one ring row, sleep to the next deadline."""
+def _described(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[str, Any]) -> int:
+    """The child: drain messages, one Ruckig update, one ring row, sleep to the next deadline.
+
+    Returns:
+        The exit status: 0 on ``quit`` or a closed pipe, 1 when an error ended the loop.
+    """
     gc.disable()
     info: dict[str, Any] = {"pid": os.getpid(), "pinned": False, "sched_fifo": False, "memory_locked": False}
     if spec.get("cpus") and hasattr(os, "sched_setaffinity"):
@@ -82,21 +99,39 @@ def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[s
     try:
         robot = _child_robot(spec.get("robot"))
     except Exception as exc:
-        reply.send(("error", f"{type(exc).__name__}: {exc}"))
-        return
+        reply.send(("error", _described(exc)))
+        return 1
     shm = shared_memory.SharedMemory(name=shm_name)
     try:  # the parent owns the segment: keep this process's resource tracker from unlinking it
         from multiprocessing import resource_tracker
         resource_tracker.unregister(shm._name, "shared_memory")
     except Exception:
         pass
+    fail_head, fail_text = failure_arrays(shm.buf, n, rows)
+    reported = [""]
+
+    def report(message: str) -> None:  # once per distinct message: the slot is written rarely
+        if message and message != reported[0]:
+            write_failure(fail_head, fail_text, message)
+            reported[0] = message
+
+    def anchor() -> str:
+        """Re-anchor the robot's command reference at its measurement; the error, or ""."""
+        try:
+            robot.reanchor()
+            return ""
+        except Exception as exc:
+            return _described(exc)
+
     try:
         counter, ring = ring_arrays(shm.buf, n, rows)
         streamer = JointStreamer(spec["period"], spec["max_velocity"], spec["max_acceleration"],
-                                 spec["max_jerk"], spec["lower"], spec["upper"], spec["hold_after_s"])
+                                 spec["max_jerk"], spec["lower"], spec["upper"], spec["hold_after_s"],
+                                 tcp_guard=spec.get("tcp_guard"))
         ring[:] = 0.0                      # touch every page of the ring now, not in the loop
         info["memory_locked"] = _lock_memory()
         serial, active, index = 0, False, 0
+        blocked = ""  # why the child may not command (a failed re-anchor); cleared by the next good one
         nan = np.full(n, np.nan)
         reply.send(("ready", info))
         pacer = Pacer(float(spec["period"]))
@@ -104,21 +139,25 @@ def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[s
             if not active and robot is None:
                 if not conn.poll(0.05):
                     if os.getppid() == 1:
-                        return  # the parent died
+                        return 0  # the parent died
                     continue
             while conn.poll():
                 msg = conn.recv()
                 kind = msg[0]
                 if kind == "quit":
-                    return
+                    return 0
                 if kind == "pause":
                     active = False
                 elif kind == "resume":
                     active = True
+                    if robot is not None:
+                        blocked = anchor()
                     pacer.start()
                 elif kind == "reset":
                     streamer.reset(msg[1], msg[2])
                     serial = msg[3]
+                    if robot is not None:
+                        blocked = anchor()
                 elif kind == "target":
                     streamer.set_target(msg[1], msg[2], arrival_s=msg[3])
                     serial = msg[4]
@@ -126,27 +165,43 @@ def _servo_main(conn: Connection, reply: Connection, shm_name: str, spec: dict[s
                     streamer.stop()
                     serial = msg[1]
             link_ok, fb_time, q_meas, dq_meas = True, np.nan, nan, nan
+            problem = ""  # the tick's first problem, reported before its row (one message per cause)
             if robot is not None:
-                state = robot.read_state()
-                link_ok, fb_time = bool(state.connected), float(state.timestamp)
-                q_meas, dq_meas = state.joint_positions, state.joint_velocities
+                try:
+                    state = robot.read_state()
+                    link_ok, fb_time = bool(state.connected), float(state.timestamp)
+                    q_meas, dq_meas = state.joint_positions, state.joint_velocities
+                    if not link_ok:
+                        problem = state.reason or "robot feedback lost"
+                except Exception as exc:
+                    link_ok = False
+                    problem = f"reading the robot: {_described(exc)}"
             if active:
                 sample = streamer.update()
                 q_cmd, dq_cmd = sample.position, sample.velocity
                 if robot is not None:
-                    try:
-                        robot.command_joints(q_cmd, dq_cmd)
-                    except Exception:
-                        link_ok = False  # the parent faults on the row; the robot's own timeout stops it
+                    if blocked:
+                        link_ok = False  # nothing is sent from a stale reference
+                        problem = problem or blocked
+                    else:
+                        try:  # the row carries what was sent, after the robot's own clipping
+                            q_cmd = robot.command_joints(q_cmd, dq_cmd)
+                        except Exception as exc:
+                            link_ok = False  # the parent faults on the row; the robot's own timeout stops it
+                            problem = problem or f"commanding the robot: {_described(exc)}"
             else:
                 q_cmd, dq_cmd = streamer.position, np.zeros(n)
+            report(problem)
             head = (time.perf_counter(), serial, streamer.stopping, streamer.at_rest, active, link_ok, fb_time)
             write_row(ring[index % rows], n, head, q_cmd, dq_cmd, q_meas, dq_meas)
             index += 1
             counter[0] = index  # written after the row: a reader never sees a half-written row
             pacer.wait()  # fell behind by over a period: re-anchored (the parent counts the gap)
     except (EOFError, BrokenPipeError, KeyboardInterrupt):
-        return
+        return 0
+    except Exception as exc:  # a Ruckig error, a bad message: the parent reads why before it sees the exit
+        report(f"servo loop: {_described(exc)}")
+        return 1
     finally:
         shm.close()
         if robot is not None:
@@ -161,8 +216,7 @@ def main() -> int:
         shm_name, spec = conn.recv()
     except EOFError:
         return 1
-    _servo_main(conn, reply, shm_name, spec)
-    return 0
+    return _servo_main(conn, reply, shm_name, spec)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,13 @@ Who sends the commands:
   stream exactly.
 
 Either way the deadline bookkeeping uses the child's timestamps.
+
+Starts and errors: owning the robot, the child re-anchors the robot's command reference at
+the newest measurement on every ``reset`` and ``resume`` (a run starts where the arm is);
+when it cannot (no fresh feedback) it sends nothing and its rows say ``link_ok = 0``. The
+reason for a link that went down, a robot call that raised, or the exception that ended
+the child's loop (a Ruckig error) is written to the ring's failure slot;
+:meth:`ServoProcess.failure` returns it, so the parent's fault carries the original message.
 """
 from __future__ import annotations
 
@@ -51,7 +58,8 @@ from typing import Any
 
 import numpy as np
 
-from vitac.runtime.control.servo_ring import RING_ROWS, ServoRecord, read_row, ring_arrays, ring_bytes
+from vitac.runtime.control.servo_ring import (RING_ROWS, ServoRecord, failure_arrays, read_failure, read_row,
+                                              ring_arrays, ring_bytes)
 from vitac.runtime.control.streaming import StreamState, finite_vector
 from vitac.runtime.errors import ControllerError
 from vitac.runtime.robot import Robot, RobotState
@@ -76,9 +84,12 @@ class ServoProcess(StreamState):
             systemd unit); without it the child runs at normal priority and says so in
             :attr:`info`.
         robot: what the child commands itself: ``{"kind": "egm", "config": EgmConfig fields,
-            "lower": (14,), "upper": (14,)}``; None = the parent forwards the rows.
+            "lower": (14,), "upper": (14,), "velocity_limit": (14,) [rad/s] (optional, default
+            YuMi's)}``; None = the parent forwards the rows.
         start_timeout_s: how long to wait for the child to come up (and, with a robot, for
             both arms' first feedback) [s].
+        tcp_guard: the child streamer's TCP speed guard
+            (:func:`~vitac.runtime.control.stream_guard.tcp_guard_spec`; None = none).
 
     Raises:
         ControllerError: the child did not start, or its robot did not connect (the
@@ -88,7 +99,7 @@ class ServoProcess(StreamState):
     def __init__(self, period: float, max_velocity: np.ndarray, max_acceleration, max_jerk, lower: np.ndarray,
                  upper: np.ndarray, hold_after_s: float = 0.02, cpus: list[int] | None = None,
                  priority: int | None = 50, robot: dict[str, Any] | None = None,
-                 start_timeout_s: float = 30.0):
+                 start_timeout_s: float = 30.0, tcp_guard: dict[str, Any] | None = None):
         vmax = np.asarray(max_velocity, dtype=float)
         self.n = int(vmax.size)
         self.period = float(period)
@@ -98,12 +109,14 @@ class ServoProcess(StreamState):
                 "max_acceleration": np.broadcast_to(max_acceleration, (self.n,)).astype(float),
                 "max_jerk": np.broadcast_to(max_jerk, (self.n,)).astype(float), "lower": self.lower,
                 "upper": self.upper, "hold_after_s": float(hold_after_s), "cpus": cpus, "priority": priority,
-                "robot": robot}
+                "robot": robot, "tcp_guard": tcp_guard}
         self.owns_robot = robot is not None
         self._shm = shared_memory.SharedMemory(create=True, size=ring_bytes(self.n))
         self._counter, self._ring = ring_arrays(self._shm.buf, self.n)
         self._counter[0] = 0
         self._ring[:] = 0.0  # allocate the shared pages before the child's loop first writes them
+        self._failure_head, self._failure_text = failure_arrays(self._shm.buf, self.n)
+        self._failure_head[:] = 0
         # a fresh interpreter, not a fork: forking a process that runs threads is unsafe
         self._proc = subprocess.Popen([sys.executable, "-m", "vitac.runtime.control.servo_child"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
@@ -143,7 +156,9 @@ class ServoProcess(StreamState):
     # ------------------------------------------------------------------ messages
     def _send(self, *msg) -> None:
         if self._proc.poll() is not None:
-            raise ControllerError(f"the servo process is gone (exit code {self._proc.returncode})")
+            why = self.failure()
+            raise ControllerError(f"the servo process is gone (exit code {self._proc.returncode})"
+                                  + (f": {why}" if why else ""))
         try:
             self._conn.send(msg)
         except (BrokenPipeError, OSError) as exc:
@@ -228,6 +243,13 @@ class ServoProcess(StreamState):
     def alive(self) -> bool:
         return self._proc.poll() is None
 
+    def failure(self) -> str | None:
+        """The child's last error message (why its link went down, a robot call that raised, the
+        exception that ended its loop), None when it reported none. Readable after it died."""
+        if getattr(self, "_failure_head", None) is None:
+            return None
+        return read_failure(self._failure_head, self._failure_text)
+
     def close(self) -> None:
         """Stop the child and free the shared memory; idempotent."""
         proc = getattr(self, "_proc", None)
@@ -248,7 +270,7 @@ class ServoProcess(StreamState):
                 setattr(self, name, None)
         shm = getattr(self, "_shm", None)
         if shm is not None:
-            self._counter = self._ring = None
+            self._counter = self._ring = self._failure_head = self._failure_text = None
             try:
                 shm.close()
                 shm.unlink()
@@ -304,6 +326,18 @@ class ServoRobot(Robot):
     def command_grippers(self, openings):
         raise ControllerError("gripper commands are not available with the servo process (gripper_mode must be "
                               "'hold')")
+
+    def reanchor(self) -> None:
+        """Check there is fresh feedback to start from; the child re-anchors on the run's reset/resume.
+
+        Raises:
+            ControllerError: the newest feedback is stale or the link is down (with the child's reason).
+        """
+        state = self.read_state()
+        if not state.connected:
+            why = self.servo.failure() if self.servo.alive else "the servo process is gone"
+            raise ControllerError("cannot start from the measured state: no fresh robot feedback in the servo "
+                                  "process" + (f" ({why})" if why else ""))
 
     def connect(self) -> None:
         """The child connected before it reported ready."""

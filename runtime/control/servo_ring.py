@@ -7,6 +7,12 @@ produced (``CLOCK_MONOTONIC``, the same clock in both processes on Linux) and ``
 the last parent message applied. The child writes the row, then the counter, so a reader
 that reads the counter first never sees a half-written row; with 4096 rows (16 s at
 250 Hz) the parent can fall behind by seconds without losing one.
+
+After the rows, a *failure slot*: the child's last error message (why the link went down,
+a robot command that raised, the exception that ended its loop) as an int64 sequence
+number, an int64 length and :data:`FAILURE_BYTES` of UTF-8. It is shared memory, not the
+pipe, so writing it never blocks the servo loop and the parent can read it after the child
+died. The sequence is odd while the child writes (a seqlock): the reader retries.
 """
 from __future__ import annotations
 
@@ -14,12 +20,15 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["RING_ROWS", "HEAD_COLUMNS", "ServoRecord", "ring_bytes", "ring_arrays", "write_row", "read_row"]
+__all__ = ["RING_ROWS", "HEAD_COLUMNS", "FAILURE_BYTES", "ServoRecord", "ring_bytes", "ring_arrays", "write_row",
+           "read_row", "failure_arrays", "write_failure", "read_failure"]
 
 #: rows in the shared ring (16 s at 250 Hz)
 RING_ROWS = 4096
 #: columns before the joint vectors: time, serial, stopping, at_rest, commanded, link_ok, feedback time
 HEAD_COLUMNS = 7
+#: bytes of the failure message slot (longer messages are cut)
+FAILURE_BYTES = 1024
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +64,7 @@ class ServoRecord:
 
 def ring_bytes(n: int, rows: int = RING_ROWS) -> int:
     """Size of the shared segment for ``n`` joints [bytes]."""
-    return 8 + rows * (HEAD_COLUMNS + 4 * n) * 8
+    return 8 + rows * (HEAD_COLUMNS + 4 * n) * 8 + 16 + FAILURE_BYTES
 
 
 def ring_arrays(buf, n: int, rows: int = RING_ROWS) -> tuple[np.ndarray, np.ndarray]:
@@ -79,3 +88,32 @@ def read_row(r: np.ndarray, n: int) -> ServoRecord:
     h = HEAD_COLUMNS
     return ServoRecord(float(r[0]), int(r[1]), bool(r[2]), bool(r[3]), r[h:h + n], r[h + n:h + 2 * n], bool(r[4]),
                        bool(r[5]), float(r[6]), r[h + 2 * n:h + 3 * n], r[h + 3 * n:])
+
+
+def failure_arrays(buf, n: int, rows: int = RING_ROWS) -> tuple[np.ndarray, np.ndarray]:
+    """The failure slot's (2,) int64 [sequence, length] and (FAILURE_BYTES,) uint8 views."""
+    offset = 8 + rows * (HEAD_COLUMNS + 4 * n) * 8
+    head = np.ndarray((2,), dtype=np.int64, buffer=buf, offset=offset)
+    text = np.ndarray((FAILURE_BYTES,), dtype=np.uint8, buffer=buf, offset=offset + 16)
+    return head, text
+
+
+def write_failure(head: np.ndarray, text: np.ndarray, message: str) -> None:
+    """Store ``message`` in the failure slot (the child; cut to :data:`FAILURE_BYTES`)."""
+    data = message.encode("utf-8", "replace")[:FAILURE_BYTES]
+    head[0] += 1                  # odd: being written
+    text[:len(data)] = np.frombuffer(data, dtype=np.uint8)
+    head[1] = len(data)
+    head[0] += 1                  # even: complete
+
+
+def read_failure(head: np.ndarray, text: np.ndarray) -> str | None:
+    """The failure slot's message (the parent), None when the child never wrote one."""
+    for _ in range(100):
+        seq = int(head[0])
+        if seq % 2:
+            continue
+        data = bytes(text[:int(head[1])])
+        if int(head[0]) == seq:
+            return None if seq == 0 else data.decode("utf-8", "replace")
+    return None

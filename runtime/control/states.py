@@ -39,6 +39,7 @@ class FaultKind(str, enum.Enum):
     IK_FAILURE = "ik_failure"
     JOINT_LIMIT = "joint_limit"
     WORKSPACE_LIMIT = "workspace_limit"
+    COLLISION = "collision"
     CONTACT_LOST = "contact_lost"
     STALE_SENSOR = "stale_sensor"
     FROZEN_SENSOR = "frozen_sensor"

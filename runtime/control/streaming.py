@@ -11,6 +11,13 @@ Two guards make the stream safe when the targets stop coming: once a target's ar
 time has passed by more than ``hold_after_s`` the streamer decelerates to rest (Ruckig's
 velocity interface, target velocity 0) rather than extrapolating the feed-forward, and
 :meth:`stop` does the same on request (the controlled stop; the grasp is untouched).
+
+Two more make every *tick* safe, not only the waypoints
+(:mod:`~vitac.runtime.control.stream_guard`): the joint range (a feed-forward toward a
+limit is bounded by what can brake before it, and a command outside the limits is clipped
+onto them) and, given a ``tcp_guard`` spec, the TCP speed caps of both arms (a tick whose
+TCP would move faster has its joint step scaled down); Ruckig continues from the guarded
+command. :attr:`JointStreamer.stats` counts what they did.
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import ruckig
 
+from vitac.runtime.control.stream_guard import GuardStats, TcpSpeedGuard, max_velocity_within, tcp_guard_spec
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
 if TYPE_CHECKING:  # the servo process's child imports this module: keep it light
@@ -90,10 +98,14 @@ class JointStreamer(StreamState):
         upper: (n,) joint upper limits in [rad].
         hold_after_s: time past a target's arrival after which the stream decelerates to
             rest instead of extrapolating its feed-forward velocity [s].
+        tcp_guard: a :func:`~vitac.runtime.control.stream_guard.tcp_guard_spec` (TCP speed
+            caps and the kinematics; the 14 joints of both arms): every tick's joint step is
+            scaled so both TCPs stay under the caps; None = no Cartesian guard.
     """
 
     def __init__(self, period: float, max_velocity: np.ndarray, max_acceleration: np.ndarray,
-                 max_jerk: np.ndarray, lower: np.ndarray, upper: np.ndarray, hold_after_s: float = 0.02):
+                 max_jerk: np.ndarray, lower: np.ndarray, upper: np.ndarray, hold_after_s: float = 0.02,
+                 tcp_guard: dict[str, Any] | None = None):
         vmax = np.asarray(max_velocity, dtype=float)
         self.n = int(vmax.size)
         arrays = {"max_velocity": vmax, "max_acceleration": np.broadcast_to(max_acceleration, (self.n,)),
@@ -110,6 +122,13 @@ class JointStreamer(StreamState):
         self.max_velocity = vmax.copy()
         self.lower, self.upper = np.array(arrays["lower"], float), np.array(arrays["upper"], float)
         self.hold_after_s = float(hold_after_s)
+        self.max_acceleration = np.array(arrays["max_acceleration"], float)
+        self.max_jerk = np.array(arrays["max_jerk"], float)
+        self.tcp_guard = None if tcp_guard is None else TcpSpeedGuard(tcp_guard, self.period)
+        if self.tcp_guard is not None and self.n != 14:
+            raise InputError("tcp_guard", "a streamer of the 14 YuMi joints", f"{self.n} joints")
+        #: what the per-tick guards did over this streamer's life.
+        self.stats = GuardStats()
         self._otg = ruckig.Ruckig(self.n, self.period)
         self._inp = ruckig.InputParameter(self.n)
         self._out = ruckig.OutputParameter(self.n)
@@ -134,6 +153,8 @@ class JointStreamer(StreamState):
         self._stopping = True
         self._time_to_target = 0.0
         self._otg.reset()
+        if self.tcp_guard is not None:
+            self.tcp_guard.reset(p)
 
     def _vector(self, name: str, x: np.ndarray) -> np.ndarray:
         return finite_vector(name, x, self.n)
@@ -144,7 +165,9 @@ class JointStreamer(StreamState):
 
         Args:
             position: joint target; clipped inside ``[lower, upper]``.
-            velocity: feed-forward velocity at the target; clipped to 95 % of the limits.
+            velocity: feed-forward velocity at the target; clipped to 95 % of the limits and,
+                toward a joint limit, to the speed that can still brake (jerk-limited) before
+                it after ``hold_after_s`` of coasting (:func:`~vitac.runtime.control.stream_guard.max_velocity_within`).
             arrival_s: earliest arrival time from now [s] (Ruckig's minimum duration), normally
                 the time until the next policy step.
 
@@ -154,7 +177,10 @@ class JointStreamer(StreamState):
         p = np.clip(self._vector("position", position), self.lower, self.upper)
         v = np.zeros(self.n) if velocity is None else self._vector("velocity", velocity)
         v = np.clip(v, -0.95 * self.max_velocity, 0.95 * self.max_velocity)
-        v = np.where((p <= self.lower) | (p >= self.upper), 0.0, v)
+        room = np.where(v > 0.0, self.upper - p, p - self.lower)  # [rad] to the limit ahead
+        v_brake = max_velocity_within(room, self.max_acceleration, self.max_jerk,
+                                      coast_s=self.hold_after_s + 2.0 * self.period)
+        v = np.sign(v) * np.minimum(np.abs(v), v_brake)
         self._inp.control_interface = ruckig.ControlInterface.Position
         self._inp.target_position = list(p)
         self._inp.target_velocity = list(v)
@@ -175,7 +201,7 @@ class JointStreamer(StreamState):
         self._stopping = True
 
     def update(self) -> StreamSample:
-        """Advance one servo period and return the new command.
+        """Advance one servo period and return the new command (after the per-tick guards).
 
         Raises:
             ControllerError: Ruckig rejected the input (a bug or an impossible limit set).
@@ -188,11 +214,34 @@ class JointStreamer(StreamState):
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             raise ControllerError(f"Ruckig failed with {result} (target {self._inp.target_position})")
         self._out.pass_to_input(self._inp)
-        self._position = np.asarray(self._out.new_position, dtype=float)
-        self._velocity = np.asarray(self._out.new_velocity, dtype=float)
-        self._acceleration = np.asarray(self._out.new_acceleration, dtype=float)
+        p = np.array(self._out.new_position, dtype=float)
+        v = np.array(self._out.new_velocity, dtype=float)
+        a = np.array(self._out.new_acceleration, dtype=float)
+        if self._guard(p, v, a):  # Ruckig continues from what is sent
+            self._inp.current_position, self._inp.current_velocity = list(p), list(v)
+            self._inp.current_acceleration = list(a)
+            if self._inp.control_interface == ruckig.ControlInterface.Position:
+                self._inp.minimum_duration = max(0.0, self._time_to_target)
+        self._position, self._velocity, self._acceleration = p, v, a
         moving = bool(np.any(np.abs(self._velocity) > 1e-6)) or result == ruckig.Result.Working
         return StreamSample(self._position.copy(), self._velocity.copy(), self._acceleration.copy(), moving)
+
+    def _guard(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
+        """The joint range, then the TCP speed caps, on one sample (in place); True if it changed."""
+        self.stats.ticks += 1
+        out = (p < self.lower) | (p > self.upper)
+        changed = bool(np.any(out))
+        if changed:  # onto the limit, at rest there
+            np.clip(p, self.lower, self.upper, out=p)
+            v[out], a[out] = 0.0, 0.0
+            self.stats.limit_clipped_ticks += 1
+        if self.tcp_guard is not None:  # a convex combination of two in-range commands stays in range
+            scaled, requested, streamed = self.tcp_guard.apply(self._position, p, v, a)
+            self.stats.speed_scaled_ticks += int(scaled)
+            self.stats.max_requested_tcp_speed_mps = max(self.stats.max_requested_tcp_speed_mps, requested)
+            self.stats.max_streamed_tcp_speed_mps = max(self.stats.max_streamed_tcp_speed_mps, streamed)
+            changed = changed or scaled
+        return changed
 
     @property
     def at_rest(self) -> bool:
@@ -203,8 +252,10 @@ class JointStreamer(StreamState):
 def streamer_limits(kinematics: "YumiKinematics", config: "ControllerConfig") -> dict[str, Any]:
     """The streamer's limits (keyword arguments of :class:`JointStreamer` and the servo process):
     the robot description's joint speeds scaled by ``velocity_scale``, the config's
-    acceleration and jerk, and the joint limits less ``joint_limit_margin_rad``."""
+    acceleration and jerk, the joint limits less ``joint_limit_margin_rad``, and the TCP
+    guard's spec (``max_tcp_speed_mps`` and ``max_tcp_angular_speed_radps``, every tick)."""
     margin = config.joint_limit_margin_rad
     return {"period": config.servo_period_s, "max_velocity": kinematics.velocity_limit * config.velocity_scale,
             "max_acceleration": config.max_joint_acceleration_radps2, "max_jerk": config.max_joint_jerk_radps3,
-            "lower": kinematics.lower + margin, "upper": kinematics.upper - margin}
+            "lower": kinematics.lower + margin, "upper": kinematics.upper - margin,
+            "tcp_guard": tcp_guard_spec(kinematics, config.max_tcp_speed_mps, config.max_tcp_angular_speed_radps)}

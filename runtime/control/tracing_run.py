@@ -365,7 +365,8 @@ class TracingRun:
             if self.phase is RunPhase.DONE:
                 return
             if not row.link_ok:
-                self._link_lost(ControllerError("the servo process lost the robot link"))
+                why = self.streamer.failure()
+                self._link_lost(ControllerError("the servo process lost the robot link" + (f": {why}" if why else "")))
                 return
             self._command(row.position, row.velocity, row.time_s,
                           row.at_rest and row.serial == self.streamer.serial, row.serial)
@@ -438,6 +439,8 @@ class TracingRun:
             out["servo_period_p99_ms"] = float(np.percentile(periods, 99) * 1e3)
         if self.remote:  # where the stream came from: pid, SCHED_FIFO, pinned, memory locked
             out["servo_process"] = {**self.streamer.info, "lost_rows": self.streamer.lost_rows}
+        else:  # the per-tick guards: scaled (TCP speed cap) and clipped (joint range) ticks
+            out["stream_guard"] = self.streamer.stats.to_dict()
         if self.latency.samples_s:
             out["e2e_ms_median"] = float(np.median(self.latency.samples_s) * 1e3)
         return out

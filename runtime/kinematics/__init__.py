@@ -6,11 +6,14 @@
   kinematics, Jacobians, IK of both arms) and :class:`IKResult`;
 - :mod:`~vitac.runtime.kinematics.arm_ik`: the Levenberg-Marquardt IK of one arm;
 - :mod:`~vitac.runtime.kinematics.manipulability`: Yoshikawa's index and the near-singularity
-  alert (paper eq. 1, section IV-B).
+  alert (paper eq. 1, section IV-B);
+- :mod:`~vitac.runtime.kinematics.collision`: :class:`CollisionModel`, capsules bounding the
+  links, clearances arm to arm, torso and table (the controller's collision check).
 
 Modules of this package import each other by submodule, never through this file.
 """
 from vitac.runtime.kinematics.arm_ik import ArmChain, ArmIKSolution, solve_arm_ik
+from vitac.runtime.kinematics.collision import CollisionModel, CollisionReport
 from vitac.runtime.kinematics.config import (
     BUNDLED_URDF,
     DEFAULT_TRANSFORM_PAD_TO_TCP,
@@ -43,4 +46,6 @@ __all__ = [
     "ArmChain",
     "ArmIKSolution",
     "solve_arm_ik",
+    "CollisionModel",
+    "CollisionReport",
 ]

@@ -13,100 +13,55 @@ and maps YuMi's seven axes (``shared/reference/yumi-kinematics.md``):
   per arm) in [rad].
 
 EGM bypasses many controller-side motion checks, so :meth:`EgmRobot.command_joints` clips
-every command into the joint limits (minus a margin) and to a maximum step per servo
-period before it leaves. Link loss (no feedback for ``feedback_timeout_s``, motors off or
-RAPID stopped) shows as ``RobotState.connected = False``; the controller faults on it.
+every command into the joint limits (minus a margin) and, per joint, to the step the joint
+can make in one servo period at its rated speed (the robot description's velocity limit x
+``servo_period_s`` x ``max_step_velocity_scale``) from the command before it. That reference
+is the newest *measurement* at the start of every run (:meth:`EgmRobot.reanchor`) and
+whenever the last command is older than ``feedback_timeout_s``, never a command of an
+earlier run: the arm may have been moved in between. Link loss (no feedback for
+``feedback_timeout_s``, motors off or RAPID stopped) shows as ``RobotState.connected =
+False`` with ``reason`` naming the arm and the cause; the controller faults on it.
 Grippers: over RWS when ``rws_url`` is set (the YuMi SmartGripper's RAPID module must
 expose ``gripper_target`` persistent variables per task, see docs/controller.md);
 otherwise the grasp is held and :meth:`command_grippers` reports the last known opening.
+Every RWS request times out after ``rws_timeout_s``.
+
+Threads: :meth:`EgmRobot.read_state` may be called from several threads (the step and the
+servo thread); one lock serialises draining the sockets, another guards the feedback and
+the command reference.
 """
 from __future__ import annotations
 
 import socket
 import threading
 import time
-from typing import ClassVar
 
 import numpy as np
-from pydantic import Field
 
-from vitac.runtime.config import ConfigModel
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 from vitac.runtime.robot import Robot, RobotState
+from vitac.runtime.robots.egm_config import EgmConfig
+from vitac.runtime.robots.egm_joints import EGM_JOINT_ORDER, egm_to_joints, joints_to_egm
 from vitac.runtime.spaces import ARMS
 
 __all__ = ["EgmConfig", "EgmRobot", "LinkError", "egm_to_joints", "joints_to_egm", "EGM_JOINT_ORDER"]
-
-#: For one arm: position in our 7-vector (1, 2, 7, 3, 4, 5, 6) of each EGM joint (ABB axes 1-6).
-EGM_JOINT_ORDER = (0, 1, 3, 4, 5, 6)
-#: Position in our 7-vector of the value EGM carries in externalJoints[0] (physical axis 7).
-EGM_EXTERNAL_AXIS = 2
 
 
 class LinkError(ControllerError):
     """The EGM link to the robot controller is down or never came up."""
 
 
-def egm_to_joints(joints_deg: np.ndarray, external_deg: np.ndarray | None) -> np.ndarray:
-    """One arm's (7,) joints [rad] in our order from EGM's 6 joints and external axis [deg].
+def _timeout_session(timeout_s: float):
+    """A ``requests.Session`` whose every request (the Digest retry too) times out after ``timeout_s`` [s]."""
+    import requests
 
-    Raises:
-        InputError: fewer than 6 joints, or no external axis (axis 7 missing).
-    """
-    j = np.asarray(joints_deg, dtype=float).reshape(-1)
-    if j.size < 6:
-        raise InputError("EgmRobot.feedBack.joints", "6 values [deg] (ABB axes 1-6)", describe_array(j))
-    e = np.asarray(external_deg if external_deg is not None else [], dtype=float).reshape(-1)
-    if e.size < 1:
-        raise InputError("EgmRobot.feedBack.externalJoints", "axis 7 of YuMi [deg]", describe_array(e))
-    q = np.empty(7)
-    q[list(EGM_JOINT_ORDER)] = j[:6]
-    q[EGM_EXTERNAL_AXIS] = e[0]
-    return np.deg2rad(q)
+    class _TimeoutSession(requests.Session):
+        def request(self, method, url, **kwargs):
+            if kwargs.get("timeout") is None:
+                kwargs["timeout"] = timeout_s
+            return super().request(method, url, **kwargs)
 
-
-def joints_to_egm(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """EGM (joints (6,), external (1,)) [deg] of one arm's (7,) joints in our order [rad]."""
-    q = np.rad2deg(np.asarray(q, dtype=float).reshape(7))
-    return q[list(EGM_JOINT_ORDER)], q[[EGM_EXTERNAL_AXIS]]
-
-
-class EgmConfig(ConfigModel):
-    """The EGM backend's settings (``robot:`` in the daemon's ``robot.yaml``).
-
-    Attributes:
-        bind_host: local address the UDP ports bind to ("" = every interface; the robot
-            controller's network; 127.0.0.1 for the fake controller).
-        ports: arm -> UDP port the robot controller sends that arm's feedback to.
-        feedback_timeout_s: no feedback for this long is a lost link [s].
-        connect_timeout_s: how long :meth:`EgmRobot.connect` waits for both arms [s].
-        servo_period_s: the EGM sample time [s] (4 ms).
-        limit_margin_rad: commands are kept this far inside the joint limits [rad].
-        max_step_rad: largest joint change one command may make [rad] (per 4 ms: 0.02 rad =
-            5 rad/s, above YuMi's joint speeds, so it only catches a runaway command).
-        gripper_assumed_m: openings (left, right) reported while there is no RWS gripper
-            feedback [m]; the policy's state needs a value (a pinching SmartGripper reads
-            about the object's thickness: set it to what the demonstrations recorded).
-        rws_url: RWS base URL for the grippers (``http://192.168.125.1``); None = hold.
-        rws_user: RWS user name.
-        rws_password: RWS password.
-    """
-
-    renamed_fields: ClassVar[dict[str, str]] = {
-        "servo_period": "servo_period_s", "limit_margin": "limit_margin_rad", "max_step": "max_step_rad",
-        "gripper_assumed": "gripper_assumed_m"}
-
-    bind_host: str = ""
-    ports: dict[str, int] = Field(default_factory=lambda: {"left": 6511, "right": 6512})
-    feedback_timeout_s: float = Field(0.05, gt=0.0)
-    connect_timeout_s: float = Field(5.0, gt=0.0)
-    servo_period_s: float = Field(0.004, gt=0.0)
-    limit_margin_rad: float = Field(0.005, ge=0.0)
-    max_step_rad: float = Field(0.02, gt=0.0)
-    gripper_assumed_m: tuple[float, float] = (0.0, 0.0)
-    rws_url: str | None = None
-    rws_user: str = "Default User"
-    rws_password: str = "robotics"
+    return _TimeoutSession()
 
 
 def _bound_egm(host: str, port: int):
@@ -129,19 +84,29 @@ class EgmRobot(Robot):
         config: ports, timeouts, limits.
         lower: (14,) joint lower limits [rad] (from the robot description).
         upper: (14,) joint upper limits [rad].
+        velocity_limit: (14,) joint speed limits [rad/s] (the description's; None = YuMi's).
         clock: time source for stamps and link checks [s].
     """
 
     def __init__(self, config: EgmConfig | None = None, lower: np.ndarray | None = None,
-                 upper: np.ndarray | None = None, clock=time.monotonic):
+                 upper: np.ndarray | None = None, clock=time.monotonic, velocity_limit: np.ndarray | None = None):
         self.config = config or EgmConfig()
         if set(self.config.ports) != set(ARMS):
             raise ControllerError(f"EGM ports must name both arms {ARMS}, got {sorted(self.config.ports)}")
-        if lower is None or upper is None:
+        if lower is None or upper is None or velocity_limit is None:
             from vitac.runtime.kinematics import YumiKinematics
 
             kin = YumiKinematics()
-            lower, upper = kin.lower, kin.upper
+            lower = kin.lower if lower is None else lower
+            upper = kin.upper if upper is None else upper
+            velocity_limit = kin.velocity_limit if velocity_limit is None else velocity_limit
+        vlim = np.asarray(velocity_limit, dtype=float).reshape(-1)
+        if vlim.shape != (14,) or not np.all(np.isfinite(vlim)) or np.any(vlim <= 0):
+            raise InputError("velocity_limit", "positive finite (14,) [rad/s]", describe_array(vlim))
+        #: (14,) the largest change one command may make per joint [rad]
+        self.max_step = vlim * self.config.servo_period_s * self.config.max_step_velocity_scale
+        if self.config.max_step_rad is not None:
+            self.max_step = np.minimum(self.max_step, self.config.max_step_rad)
         self.lower = np.asarray(lower, dtype=float) + self.config.limit_margin_rad
         self.upper = np.asarray(upper, dtype=float) - self.config.limit_margin_rad
         self.servo_period = self.config.servo_period_s
@@ -153,9 +118,11 @@ class EgmRobot(Robot):
         self._stamp_prev = {arm: -np.inf for arm in ARMS}
         self._ok = {arm: False for arm in ARMS}
         self._last_sent: np.ndarray | None = None
+        self._last_sent_time = -np.inf
         self._gripper = np.asarray(self.config.gripper_assumed_m, dtype=float).copy()
         self._rws = None
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()      # feedback and command reference
+        self._rx_lock = threading.Lock()   # one thread drains the sockets at a time
         self.sent_count = 0
 
     # ------------------------------------------------------------------ link
@@ -201,10 +168,17 @@ class EgmRobot(Robot):
     def _connect_rws(self) -> None:
         from abb_robot_client.rws import RWS
 
-        self._rws = RWS(self.config.rws_url, self.config.rws_user, self.config.rws_password)
+        rws = RWS(self.config.rws_url, self.config.rws_user, self.config.rws_password)
+        rws._session.close()
+        rws._session = _timeout_session(self.config.rws_timeout_s)  # the library sets no timeout
+        self._rws = rws
 
     def _receive(self, timeout: float = 0.0) -> None:
-        for arm, egm in self._egm.items():
+        with self._rx_lock:  # two drainers would interleave packets (an older one stored last)
+            self._receive_locked(timeout)
+
+    def _receive_locked(self, timeout: float) -> None:
+        for arm, egm in list(self._egm.items()):
             t = timeout
             while True:
                 ok, state = egm.receive_from_robot(timeout=t)
@@ -229,30 +203,68 @@ class EgmRobot(Robot):
         """Drain the sockets and return the newest feedback of both arms.
 
         ``connected`` is False when an arm's feedback is older than ``feedback_timeout_s``,
-        its motors are off or its RAPID program is not running. Velocities are the finite
-        difference of the last two feedback packets (EGM feedback carries none).
+        its motors are off or its RAPID program is not running (``reason`` says which).
+        Velocities are the finite difference of the last two feedback packets (EGM feedback
+        carries none). Thread-safe.
         """
         self._receive(timeout=0.0)
         now = self.clock()
         with self._lock:
             q = np.zeros(14)
             dq = np.zeros(14)
-            connected = True
+            problems = []
             for i, arm in enumerate(ARMS):
                 sl = slice(7 * i, 7 * i + 7)
+                problem = self._link_problem(arm, now)
+                if problem:
+                    problems.append(problem)
                 if self._q[arm] is None:
-                    connected = False
                     continue
                 q[sl] = self._q[arm]
                 if self._q_prev[arm] is not None and self._stamp[arm] > self._stamp_prev[arm]:
                     dq[sl] = (self._q[arm] - self._q_prev[arm]) / (self._stamp[arm] - self._stamp_prev[arm])
-                if now - self._stamp[arm] > self.config.feedback_timeout_s or not self._ok[arm]:
-                    connected = False
-        return RobotState(timestamp=now, joint_positions=q, joint_velocities=dq,
-                          gripper=self._gripper.copy(), connected=connected)
+            gripper = self._gripper.copy()
+        return RobotState(timestamp=now, joint_positions=q, joint_velocities=dq, gripper=gripper,
+                          connected=not problems, reason="; ".join(problems))
+
+    def _link_problem(self, arm: str, now: float) -> str:
+        """Why ``arm``'s feedback is not usable now ("" when it is); call with ``_lock`` held."""
+        if self._q[arm] is None:
+            return f"EGM {arm} arm: no feedback received"
+        if now - self._stamp[arm] > self.config.feedback_timeout_s:  # no age in the text: it stays one message
+            return f"EGM {arm} arm: no feedback within feedback_timeout_s ({self.config.feedback_timeout_s} s)"
+        if not self._ok[arm]:
+            return f"EGM {arm} arm: motors off or RAPID not running"
+        return ""
+
+    def reanchor(self) -> np.ndarray:
+        """Make the next command start from the newest measurement (a run begins here).
+
+        The previous command is forgotten: the step clip of the next :meth:`command_joints`
+        counts from the newest measurement at that moment (where the arm *is*), not from the
+        last command of an earlier run (the arm may have been moved since).
+
+        Returns:
+            The measured (14,) joints [rad] now (fresh, checked).
+
+        Raises:
+            LinkError: no fresh, usable feedback from an arm (names the arm and why).
+        """
+        self._receive(timeout=0.0)
+        now = self.clock()
+        with self._lock:
+            problems = [p for p in (self._link_problem(arm, now) for arm in ARMS) if p]
+            if problems:
+                raise LinkError("cannot start from the measured state: " + "; ".join(problems))
+            self._last_sent = None  # the next command counts from the measurement newest *then*
+            return np.concatenate([self._q[arm] for arm in ARMS])
 
     def command_joints(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> np.ndarray:
         """Send (14,) [rad] (and [rad/s] feed-forward) to both arms, limit-clipped, in degrees.
+
+        Each joint moves at most :attr:`max_step` from the reference: the last command, or
+        the newest measurement when there is none, it is older than ``feedback_timeout_s``,
+        or :meth:`reanchor` was called since.
 
         Returns:
             The positions actually sent [rad].
@@ -265,11 +277,15 @@ class EgmRobot(Robot):
         if q.shape != (14,) or not np.all(np.isfinite(q)):
             raise InputError("positions", "finite (14,) [rad]", describe_array(q))
         q = np.clip(q, self.lower, self.upper)
-        ref = self._last_sent
-        if ref is None and all(self._q[arm] is not None for arm in ARMS):
-            ref = np.concatenate([self._q[arm] for arm in ARMS])
+        now = self.clock()
+        with self._lock:
+            ref = self._last_sent
+            if ref is None or now - self._last_sent_time > self.config.feedback_timeout_s:
+                ref = None
+                if all(self._q[arm] is not None for arm in ARMS):
+                    ref = np.concatenate([self._q[arm] for arm in ARMS])
         if ref is not None:
-            q = ref + np.clip(q - ref, -self.config.max_step_rad, self.config.max_step_rad)
+            q = ref + np.clip(q - ref, -self.max_step, self.max_step)
         dq = None
         if velocities is not None:
             dq = np.asarray(velocities, dtype=float)
@@ -285,7 +301,8 @@ class EgmRobot(Robot):
             if egm is None or not egm.send_to_robot(joints, speed_ref=speed, external_joints=external,
                                                     external_joints_speed=ext_speed):
                 raise LinkError(f"EGM {arm} arm: cannot send (no feedback received yet, or socket closed)")
-        self._last_sent = q.copy()
+        with self._lock:
+            self._last_sent, self._last_sent_time = q.copy(), now
         self.sent_count += 1
         return q
 
@@ -310,12 +327,21 @@ class EgmRobot(Robot):
             try:
                 self._rws.set_rapid_variable_num("gripper_target", float(g[i]) * 1e3, task)  # [mm] in RAPID
             except Exception as exc:  # the library's errors are not VitacErrors: the controller would not trip
+                late = f" (no answer within rws_timeout_s {self.config.rws_timeout_s} s)" if "timed out" in str(
+                    exc).lower() else ""
                 raise ControllerError(f"RWS gripper command: setting {task}/gripper_target at "
-                                      f"{self.config.rws_url} failed: {exc}") from exc
+                                      f"{self.config.rws_url} failed{late}: {exc}") from exc
         self._gripper = g.copy()
         return g
 
     def close(self) -> None:
-        for egm in self._egm.values():
-            egm.close()
-        self._egm = {}
+        with self._rx_lock:
+            for egm in self._egm.values():
+                egm.close()
+            self._egm = {}
+        if self._rws is not None:
+            try:
+                self._rws._session.close()
+            except Exception:
+                pass
+            self._rws = None

@@ -12,6 +12,7 @@ It binds loopback only: it is for tests and the bench, never a robot network.
 """
 from __future__ import annotations
 
+import collections
 import socket
 import threading
 import time
@@ -53,6 +54,8 @@ class FakeEgmController:
         self.received = {arm: 0 for arm in ARMS}
         self.last_sensor = {arm: None for arm in ARMS}
         self.last_speed_ref = {arm: None for arm in ARMS}
+        #: arm -> every commanded (7,) joint vector [rad] received, oldest first (bounded)
+        self.commands = {arm: collections.deque(maxlen=20000) for arm in ARMS}
         self._seq = 0
         self._lock = threading.Lock()
         self._running = False
@@ -93,6 +96,7 @@ class FakeEgmController:
         with self._lock:
             self.target[7 * i:7 * i + 7] = np.deg2rad(q)
             self.received[arm] += 1
+            self.commands[arm].append(np.deg2rad(q))
             self.last_sensor[arm] = msg
             if len(msg.speedRef.joints.joints) >= 6:
                 self.last_speed_ref[arm] = list(msg.speedRef.joints.joints) + list(msg.speedRef.externalJoints.joints)
@@ -137,6 +141,19 @@ class FakeEgmController:
         """The simulated arm joints (14,) [rad]."""
         with self._lock:
             return self.q.copy()
+
+    def move_by_hand(self, q: np.ndarray) -> None:
+        """Put the arms at ``q`` (14,) [rad] and hold them there (lead-through between runs)."""
+        with self._lock:
+            self.q = np.asarray(q, dtype=float).reshape(14).copy()
+            self.target = self.q.copy()
+
+    def sent_commands(self, start: int = 0) -> np.ndarray:
+        """(m, 14) [rad]: the commands both arms received from index ``start`` on (paired in order)."""
+        with self._lock:
+            left, right = list(self.commands["left"])[start:], list(self.commands["right"])[start:]
+        m = min(len(left), len(right))
+        return np.array([np.r_[left[i], right[i]] for i in range(m)]).reshape(m, 14)
 
     def stop(self) -> None:
         """Stop the thread and close the sockets; idempotent."""

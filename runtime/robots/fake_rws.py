@@ -16,7 +16,8 @@ RAPID persistent variables (``get_rapid_variable``/``set_rapid_variable``, hence
   ``{"_embedded": {"_type": "status", "status": {"code": -1073445865, "msg": ...}}}``,
   which the library turns into ``ABBException``; ``GET /logout`` ends the session -> ``204``.
 
-Values are RAPID literals as strings ("10.0"), never parsed. Every request is recorded. It
+Values are RAPID literals as strings ("10.0"), never parsed. Every request is recorded.
+``delay_s`` holds every answer back (a controller that accepts the connection and hangs). It
 binds 127.0.0.1 only: it is for tests, never a robot network.
 """
 from __future__ import annotations
@@ -25,6 +26,7 @@ import hashlib
 import json
 import secrets
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from urllib.parse import parse_qs, urlsplit
 from urllib.request import parse_http_list, parse_keqv_list
@@ -86,6 +88,7 @@ class FakeRwsController(ThreadingHTTPServer):
         requests: every request as (method, path with query, form body).
         statuses: the status answered to each request, in the same order.
         authorizations: each request's ``Authorization`` header (None when absent).
+        delay_s: every answer is sent this long after the request arrived [s] (0 = at once).
     """
 
     daemon_threads = True
@@ -105,6 +108,7 @@ class FakeRwsController(ThreadingHTTPServer):
         self._opaque = secrets.token_hex(16)
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self.delay_s = 0.0
 
     @property
     def url(self) -> str:
@@ -158,7 +162,12 @@ class FakeRwsController(ThreadingHTTPServer):
             self.authorizations.append(auth)
             status, out, ctype, headers = self._route(h.command, h.path, body, auth, cookies.get(_COOKIE))
             self.statuses.append(status)
-        h.reply(status, out, ctype, headers)
+        if self.delay_s > 0:
+            time.sleep(self.delay_s)
+        try:
+            h.reply(status, out, ctype, headers)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the client gave up waiting (its timeout)
 
     def _route(self, method: str, uri: str, body: dict[str, str], auth: str | None,
                session: str | None) -> tuple[int, bytes, str, dict[str, str]]:

@@ -112,3 +112,84 @@ def test_connect_times_out_with_the_ports_in_the_message():
     with pytest.raises(LinkError, match="left, right"):
         robot.connect()
     robot.close()
+
+
+def test_the_step_clip_is_each_joints_rated_speed_over_one_servo_period():
+    """A far command moves each joint at most velocity_limit x 4 ms x 1.05 (0.0132 rad on joints 1, 2, 7, 3)."""
+    from vitac.runtime.kinematics import YumiKinematics
+
+    step = YumiKinematics().velocity_limit * 0.004 * 1.05
+    robot = _robot()
+    with FakeEgmController(robot.ports, Q0) as fake:
+        robot.connect()
+        robot.command_joints(Q0 + 1.0)
+        assert _wait(lambda: len(fake.sent_commands()) >= 1)
+        first = fake.sent_commands()[0]  # what the controller received, not what was asked
+        np.testing.assert_allclose(first - Q0, step, atol=1e-9)
+        assert step[:4].max() < 0.0133 and step[4:7].min() > 0.029
+    robot.close()
+
+
+def test_reanchor_starts_the_next_command_at_the_measurement_and_refuses_stale_feedback():
+    """After the arm was moved, a re-anchored command starts from the measured joints; without fresh
+    feedback reanchor raises LinkError naming the arm and the feedback age."""
+    robot = _robot()
+    moved = Q0.copy()
+    moved[7] += 0.3
+    with FakeEgmController(robot.ports, Q0) as fake:
+        robot.connect()
+        robot.command_joints(Q0)
+        assert _wait(lambda: min(fake.received.values()) >= 1)  # in before the hand moves the arm
+        fake.move_by_hand(moved)
+        assert _wait(lambda: np.allclose(robot.read_state().joint_positions, moved, atol=1e-9))
+        np.testing.assert_allclose(robot.reanchor(), moved, atol=1e-9)
+        n = len(fake.commands["left"])
+        robot.command_joints(Q0)  # the old pose: one step from the measurement, not a return
+        assert _wait(lambda: len(fake.sent_commands(n)) >= 1)
+        first = fake.sent_commands(n)[0]
+        assert np.all(np.abs(first - moved) <= robot.max_step + 1e-9)
+        fake.sending = False
+        assert _wait(lambda: not robot.read_state().connected)
+        with pytest.raises(LinkError, match="measured state: EGM left arm: no feedback within"):
+            robot.reanchor()
+    robot.close()
+
+
+def test_read_state_from_two_threads_never_goes_back_in_time():
+    """Two threads reading at once: the state returned later is never older (one drainer at a time)."""
+    import threading
+
+    gate, armed = threading.Event(), threading.Event()
+
+    def clock():  # holds thread A right after it took a packet off the socket, until B has read
+        if threading.current_thread().name == "reader-a" and armed.is_set():
+            armed.clear()
+            gate.wait(0.3)
+        return time.monotonic()
+
+    cfg = EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}, connect_timeout_s=3.0)
+    robot = EgmRobot(cfg, LOWER, UPPER, clock=clock)
+    robot.bind()
+    with FakeEgmController(robot.ports, Q0, max_speed=0.5) as fake:
+        robot.connect()
+        with fake._lock:
+            fake.target = Q0 + 1.0  # the arm moves on its own: joint 1 rises with time
+        out = []
+
+        def read_a():
+            state = robot.read_state()
+            out.append(("a", state.joint_positions[0]))
+
+        time.sleep(0.02)  # packets waiting
+        armed.set()
+        a = threading.Thread(target=read_a, name="reader-a")
+        a.start()
+        time.sleep(0.05)  # more packets; A holds an old one
+        fake.sending = False  # no packet after B's read: what A returns is what it drained
+        time.sleep(0.01)
+        out.append(("b", robot.read_state().joint_positions[0]))
+        gate.set()
+        a.join(2.0)
+        assert [who for who, _ in out] in (["a", "b"], ["b", "a"])
+        assert out[1][1] >= out[0][1], out  # the later answer is at least as new
+    robot.close()

@@ -56,7 +56,9 @@ class Collect(RunSubscriber):
 def test_a_leader_like_source_runs_the_same_clamp_ik_ruckig_path(tmp_path):
     """A source without chunks or completion: the run streams its targets, the 0.4 m/s clamp
     applies to its 2 m/s requests, the maximum duration stops it, and the episode names it."""
-    c = sim_controller(tmp_path, HoldPolicy(), config={"contact_lost_frames": 10 ** 6})
+    # +y slides the right gripper round the holding one at the TCP guard's 50 mm; the capsule
+    # collision check would (rightly) fault that (left_gripper vs right_link_5), so it is off here
+    c = sim_controller(tmp_path, HoldPolicy(), config={"contact_lost_frames": 10 ** 6, "collision_margin_m": None})
     leader = PushLeader(speed_mps=2.0)
     s = c.run_episode(TraceParams(max_duration_s=0.5), timeout=60, source=leader)
     assert s.state == ControllerState.STOPPED and s.stop_reason == "max_duration"

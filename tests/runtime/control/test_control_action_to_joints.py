@@ -101,7 +101,7 @@ def test_config_refuses_an_empty_workspace_and_a_floor_above_the_alert():
 
 def test_separation_guard_keeps_the_tcps_apart(kin):
     """Targets that would bring the TCPs within min_tcp_separation_m stop at that distance."""
-    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation_m=0.05)
+    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation_m=0.05, collision_margin_m=None)
     a = _action(kin, q0)
     a[7:10] = a[0:3] + np.array([0.0, -0.02, 0.0])  # 20 mm from the holding TCP
     for _ in range(20):  # the speed clamp approaches it 13 mm per step
@@ -110,7 +110,56 @@ def test_separation_guard_keeps_the_tcps_apart(kin):
         assert gap >= 0.05 - 1e-9
     np.testing.assert_allclose(gap, 0.05, atol=1e-6)
     assert m.separation_clamps > 0
-    off, _ = _mapper(kin, hold_arm="left", min_tcp_separation_m=None)
+    off, _ = _mapper(kin, hold_arm="left", min_tcp_separation_m=None, collision_margin_m=None)
     for _ in range(20):
         t = off.map(a)
     assert np.linalg.norm(t.ee_pose[7:10] - t.ee_pose[0:3]) < 0.03
+
+
+def test_collision_check_faults_an_arm_driven_into_the_other_naming_the_pair(kin):
+    """Without the TCP guard, the capsule check stops the sliding arm before its gripper meets the holding arm."""
+    m, q0 = _mapper(kin, hold_arm="left", min_tcp_separation_m=None)
+    a = _action(kin, q0)
+    a[7:10] = a[0:3] + np.array([0.0, -0.02, 0.0])  # 20 mm from the holding TCP
+    with pytest.raises(ControllerFault) as e:
+        for _ in range(20):
+            t = m.map(a)
+            assert np.linalg.norm(t.ee_pose[7:10] - t.ee_pose[0:3]) > 0.04    # stopped (the grippers touch at 45 mm)
+    f = e.value.fault
+    assert f.kind is FaultKind.COLLISION
+    assert f.data["pair"][0].startswith("left_") and f.data["pair"][1].startswith("right_")
+    assert f.data["distance_m"] < f.data["margin_m"] == 0.005
+    assert m.min_clearance is not None and m.min_clearance.distance_m == f.data["distance_m"]
+
+
+def test_collision_check_faults_fingers_into_the_table_inside_the_workspace_box(kin):
+    """A TCP target 10 mm above the table is inside the workspace box, but the fingertips are in the table."""
+    m, q0 = _mapper(kin)
+    a = _action(kin, q0)
+    a[9] = 0.010
+    with pytest.raises(ControllerFault) as e:
+        for _ in range(30):  # 13 mm per step down from 0.20 m
+            m.map(a)
+    assert e.value.fault.kind is FaultKind.COLLISION
+    assert e.value.fault.data["pair"] == ["right_fingers", "table"]
+    off, _ = _mapper(kin, collision_margin_m=None)
+    for _ in range(30):
+        t = off.map(a)
+    assert abs(t.ee_pose[9] - 0.010) < 1e-3      # before the check: streamed into the table
+
+
+def test_collision_check_faults_a_joint_space_target_with_the_elbows_together(kin):
+    """Joint space: a target with the elbows together faults ``collision``; the free ready posture passes."""
+    crossed = np.array([2.101, -0.563, -2.11, -1.25, -2.903, -1.309, -2.895,      # elbows together, found
+                        -2.119, -0.861, 1.524, -0.316, 1.55, 1.873, 2.189])      # by seeded sampling
+    ee = kin.ee_pose(crossed)
+    assert np.linalg.norm(ee[0:3] - ee[7:10]) > 0.3    # TCPs far apart: the TCP guard sees nothing
+    m = ActionToJoints(kin, "joint", DT, ControllerConfig())
+    m.reset(kin.ready_posture(), np.zeros(2))
+    m.map(np.concatenate([kin.ready_posture(), [0.0, 0.0]]))
+    m.reset(crossed, np.zeros(2))
+    with pytest.raises(ControllerFault) as e:
+        m.map(np.concatenate([crossed, [0.0, 0.0]]))
+    assert e.value.fault.kind is FaultKind.COLLISION
+    pair = e.value.fault.data["pair"]
+    assert pair[0].startswith("left_link_") and pair[1].startswith("right_link_")

@@ -1,6 +1,8 @@
 """The controller on the ABB EGM backend against the fake controller (loopback UDP) with replayed cameras."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from control_fixtures import HoldPolicy
 
@@ -119,3 +121,99 @@ def test_servo_process_reports_an_egm_link_that_never_comes_up():
                      robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1", connect_timeout_s=0.3,
                                                                ports={"left": left, "right": right}).model_dump(),
                             "lower": -np.ones(14), "upper": np.ones(14)})
+
+
+def _moved_by_hand(q: np.ndarray) -> np.ndarray:
+    """The start joints with the right arm's first joint turned -0.3 rad, away from the left arm (lead-through)."""
+    moved = np.asarray(q, float).copy()
+    moved[7] -= 0.3
+    return moved
+
+
+def _assert_first_command_at(fake: FakeEgmController, start: int, measured: np.ndarray, kin) -> None:
+    """The first command the fake controller received from ``start`` on is within one step of ``measured``."""
+    step = kin.velocity_limit * 0.004 * 1.05  # EgmConfig's step clip: rated speed x period x 1.05
+    first = fake.sent_commands(start)[0]
+    off = np.abs(first - measured)
+    assert np.all(off <= step + 1e-6), f"first command {off.max():.3f} rad from the measurement (joint {off.argmax()})"
+
+
+def test_in_process_run_after_the_arm_was_moved_starts_from_the_measurement(tmp_path):
+    """HardwarePlant + EgmRobot: after run 1 the arm is moved 0.3 rad by hand; run 2's first command sent
+    is within one step of where the arm is, not a step back toward where run 1 ended."""
+    env, cameras = _sim_scene_and_replayed_cameras()
+    kin = env.kinematics
+    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
+    robot.bind()
+    fake = FakeEgmController(robot.ports, env.q_start).start()
+    try:
+        plant = HardwarePlant(robot, cameras, object_name="cable")
+        c = TracingController(plant, HoldPolicy(drift=(0.0, -0.02, 0.0)), kin, episodes_dir=tmp_path, realtime=True)
+        c.config.deadline_fault = False
+        s = c.run_episode(TraceParams(max_duration_s=0.3), timeout=60)
+        assert s.state == ControllerState.STOPPED, s.fault
+        moved = _moved_by_hand(fake.joints())
+        fake.move_by_hand(moved)
+        start = len(fake.commands["left"])
+        s = c.run_episode(TraceParams(max_duration_s=0.3), timeout=60)
+        assert s.state == ControllerState.STOPPED, s.fault
+        _assert_first_command_at(fake, start, moved, kin)
+        c.close()
+    finally:
+        fake.stop()
+
+
+def test_servo_process_run_after_the_arm_was_moved_starts_from_the_measurement(tmp_path):
+    """ServoProcess(robot=...) + ServoRobot: the child re-anchors on the run's reset/resume, so run 2's
+    first command sent is within one step of the moved arm; with no fresh feedback a start is refused
+    with the child's reason, and the child sends nothing."""
+    import pytest
+
+    from vitac.runtime.control import ControllerConfig
+    from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
+    from vitac.runtime.control.streaming import streamer_limits
+    from vitac.runtime.errors import ControllerError
+
+    env, cameras = _sim_scene_and_replayed_cameras()
+    kin = env.kinematics
+    left, right = _free_udp_ports(2)
+    fake = FakeEgmController({"left": left, "right": right}, env.q_start).start()
+    cfg = ControllerConfig(servo_process=True, servo_priority=None, deadline_fault=False)
+    servo = ServoProcess(**streamer_limits(kin, cfg), priority=None,
+                         robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1",
+                                                                   ports={"left": left, "right": right}).model_dump(),
+                                "lower": kin.lower, "upper": kin.upper})
+    try:
+        robot = ServoRobot(servo)
+        plant = HardwarePlant(robot, cameras, object_name="cable")
+        c = TracingController(plant, HoldPolicy(drift=(0.0, -0.02, 0.0)), kin, cfg, episodes_dir=tmp_path,
+                              realtime=True, servo=servo)
+        s = c.run_episode(TraceParams(max_duration_s=0.3), timeout=60)
+        assert s.state == ControllerState.STOPPED, s.fault
+        moved = _moved_by_hand(fake.joints())
+        fake.move_by_hand(moved)
+        start = len(fake.commands["left"])
+        s = c.run_episode(TraceParams(max_duration_s=0.3), timeout=60)
+        assert s.state == ControllerState.STOPPED, s.fault
+        _assert_first_command_at(fake, start, moved, kin)
+
+        fake.sending = False
+        end = time.monotonic() + 3.0
+        while robot.read_state().connected and time.monotonic() < end:
+            time.sleep(0.005)
+        with pytest.raises(ControllerError, match="measured state.*no feedback within"):
+            plant.begin(0)
+        sent = fake.received["left"]
+        servo.reset(moved)
+        servo.resume()
+        end = time.monotonic() + 3.0
+        rows = []
+        while not rows and time.monotonic() < end:
+            rows = servo.read_new()
+            time.sleep(0.005)
+        assert rows and not rows[0].link_ok
+        assert "EGM left arm: no feedback within" in servo.failure() and fake.received["left"] == sent
+        c.close()
+    finally:
+        servo.close()
+        fake.stop()

@@ -66,8 +66,9 @@ def test_unreachable_target_faults_with_ik_failure(tmp_path):
 
 def test_target_outside_the_workspace_faults(tmp_path):
     """A TCP target below the table (z < 0) -> workspace_limit, before the arm gets there."""
+    # the capsule check would stop the fingers at the table first (test_control_action_to_joints)
     c = sim_controller(tmp_path, HoldPolicy(target_right=np.array([0.40, -0.15, -0.2])),
-                       config={"contact_lost_frames": 100000, "max_duration_s": 10.0})
+                       config={"contact_lost_frames": 100000, "max_duration_s": 10.0, "collision_margin_m": None})
     s = _run_fault(c, FaultKind.WORKSPACE_LIMIT)
     assert s.fault.data["arm"] == "right"
     c.close()

@@ -34,7 +34,8 @@ def test_exported_small_model_runs_stops_and_records(tmp_path, small_onnx):
     # Random weights predict random wrist orientations (quaternions are not normalised by the
     # statistics), so the run may end in a safety stop; it must never be an internal or policy error.
     if s.state == ControllerState.FAULT:
-        assert s.fault.kind.value in ("contact_lost", "ik_failure", "workspace_limit", "low_manipulability"), s.fault
+        assert s.fault.kind.value in ("contact_lost", "ik_failure", "workspace_limit", "low_manipulability",
+                                      "collision"), s.fault
     else:
         assert s.state in (ControllerState.STOPPED, ControllerState.COMPLETED)
     assert s.steps >= 10
@@ -81,3 +82,6 @@ def test_bench_control_prints_one_json_document_with_every_mode(small_onnx, caps
         for fig in ("servo_period", "servo_period_deviation", "max_gap", "gaps_over_1.5_periods"):
             assert f"{mode}_{fig}" in names
     assert doc["bench"] == "control" and doc["config"]["seconds_per_mode"] == 1.0
+    speeds = {r["name"]: r["median"] for r in doc["results"] if r["name"].startswith("streamed_tcp_speed_max_")}
+    assert len(speeds) == 4 and max(speeds.values()) <= 0.4 * (1 + 1e-6)  # both requests, both TCPs
+    assert "stream_guard_cost_per_tick" in names

@@ -74,3 +74,17 @@ def test_a_dead_child_is_reported(servo):
     assert not servo.alive
     with pytest.raises(ControllerError, match="servo process is gone"):
         servo.stop()
+
+
+def test_an_error_in_the_child_reaches_the_parent_with_its_message(servo):
+    """A Ruckig error ends the child; failure() and the parent's ControllerError carry Ruckig's message."""
+    servo.reset(np.zeros(N), np.full(N, 1e8))  # finite, so the parent passes it; Ruckig cannot brake it
+    servo.set_target(np.full(N, 0.1), arrival_s=0.1)
+    servo.resume()
+    deadline = time.monotonic() + 5.0
+    while servo.alive and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not servo.alive
+    with pytest.raises(ControllerError, match="servo process is gone.*Ruckig"):
+        servo.stop()
+    assert "servo loop:" in servo.failure() and "Ruckig" in servo.failure()

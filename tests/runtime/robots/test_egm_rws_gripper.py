@@ -122,3 +122,19 @@ def test_without_rws_url_the_grasp_is_held_and_nothing_is_sent(rws: FakeRwsContr
     finally:
         robot.close()
         egm.stop()
+
+
+def test_a_controller_that_does_not_answer_times_out_with_a_controller_error(rws: FakeRwsController) -> None:
+    """RWS accepts the connection but never answers in time: ControllerError after rws_timeout_s, not a hang."""
+    import time
+
+    robot, egm = _connected(rws.url, rws_timeout_s=0.2)
+    rws.delay_s = 1.0
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ControllerError, match="T_ROB_L/gripper_target.*rws_timeout_s 0.2 s"):
+            robot.command_grippers([0.01, 0.01])
+        assert time.monotonic() - t0 < 0.8
+    finally:
+        robot.close()
+        egm.stop()
