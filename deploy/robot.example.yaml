@@ -17,7 +17,7 @@ logging:
 
 robot:                             # vitac.runtime.robots.egm.EgmConfig + cameras
   bind_host: ""                    # the robot-side network interface
-  ports: {left: 6511, right: 6512} # one EGM channel per arm (UDP), 4 ms sample time
+  ports: {left: 6511, right: 6512} # one EGM channel per arm (UDP), 4 ms sample time; = deploy/rapid/SIO.cfg
   feedback_timeout_s: 0.05
   rws_url: http://192.168.125.1    # grippers over RWS; omit to hold the grasp as it is
   rws_timeout_s: 1.0               # every RWS request: a silent controller faults, never hangs

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("vitac.runtime.cli.eval", "closed-loop evaluation on the simulator"),
     "report": ("vitac.runtime.cli.report", "outcome table from labelled episode files"),
     "serve": ("vitac.server.cli", "run the on-robot daemon and its REST API"),
+    "robot": ("vitac.server.robot_cli", "read-only bring-up check of a real YuMi (EGM, RWS, grippers)"),
 }
 
 
