@@ -200,27 +200,13 @@ def streamed_tcp_speed(request_mps: float, seconds: float = 1.0) -> dict:
     """Max TCP speed of every command sent to the (simulated) robot for a ``request_mps`` [m/s] drift,
     per arm [m/s], and the stream guard's counts (lockstep, so the figure is the same on any machine)."""
     from vitac.runtime.control import TraceParams, build_sim_controller
-    from vitac.runtime.robot import Robot
-
-    class _Log(Robot):
-        def __init__(self, inner):
-            self.inner, self.sent, self.servo_period = inner, [], inner.servo_period
-
-        def read_state(self):
-            return self.inner.read_state()
-
-        def command_joints(self, positions, velocities=None):
-            self.sent.append(np.array(positions, float))
-            return self.inner.command_joints(positions, velocities)
-
-        def command_grippers(self, openings):
-            return self.inner.command_grippers(openings)
+    from vitac.runtime.robots.command_log import CommandLog
 
     with tempfile.TemporaryDirectory(prefix="vitac-bench-speed-") as tmp:
         c = build_sim_controller("cable", model=DriftPolicy(request_mps), episodes_dir=tmp, realtime=False,
                                  image_size=64, config={"contact_lost_frames": 10 ** 6, "record": False})
         env = c.plant.env
-        log = _Log(env.robot)
+        log = CommandLog(env.robot)
         c.plant.begin = lambda seed, label=None: (env.reset(seed), setattr(c.plant, "robot", log))
         try:
             summary = c.run_episode(TraceParams(max_duration_s=seconds), timeout=120)

@@ -69,11 +69,10 @@ def _free_udp_ports(n: int) -> list[int]:
     return ports
 
 
-def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_path):
-    """servo_process on EGM: the child binds the ports and sends every command; the parent sees the
-    feedback through ServoRobot; the run ends in a controlled stop with the robot episode recorded."""
+def _servo_process_owning_a_fake_controller():
+    """The sim scene, a FakeEgmController on two free loopback ports, and a ServoProcess whose child owns them."""
     from vitac.runtime.control import ControllerConfig
-    from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
+    from vitac.runtime.control.servo_process import ServoProcess
     from vitac.runtime.control.streaming import streamer_limits
 
     env, cameras = _sim_scene_and_replayed_cameras()
@@ -85,6 +84,16 @@ def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_
                          robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1",
                                                                    ports={"left": left, "right": right}).model_dump(),
                                 "lower": kin.lower, "upper": kin.upper})
+    return env, cameras, fake, cfg, servo
+
+
+def test_servo_process_owns_the_egm_link_and_streams_to_the_fake_controller(tmp_path):
+    """servo_process on EGM: the child binds the ports and sends every command; the parent sees the
+    feedback through ServoRobot; the run ends in a controlled stop with the robot episode recorded."""
+    from vitac.runtime.control.servo_process import ServoRobot
+
+    env, cameras, fake, cfg, servo = _servo_process_owning_a_fake_controller()
+    kin = env.kinematics
     try:
         robot = ServoRobot(servo)
         state = robot.read_state()
@@ -169,20 +178,11 @@ def test_servo_process_run_after_the_arm_was_moved_starts_from_the_measurement(t
     with the child's reason, and the child sends nothing."""
     import pytest
 
-    from vitac.runtime.control import ControllerConfig
-    from vitac.runtime.control.servo_process import ServoProcess, ServoRobot
-    from vitac.runtime.control.streaming import streamer_limits
+    from vitac.runtime.control.servo_process import ServoRobot
     from vitac.runtime.errors import ControllerError
 
-    env, cameras = _sim_scene_and_replayed_cameras()
+    env, cameras, fake, cfg, servo = _servo_process_owning_a_fake_controller()
     kin = env.kinematics
-    left, right = _free_udp_ports(2)
-    fake = FakeEgmController({"left": left, "right": right}, env.q_start).start()
-    cfg = ControllerConfig(servo_process=True, servo_priority=None, deadline_fault=False)
-    servo = ServoProcess(**streamer_limits(kin, cfg), priority=None,
-                         robot={"kind": "egm", "config": EgmConfig(bind_host="127.0.0.1",
-                                                                   ports={"left": left, "right": right}).model_dump(),
-                                "lower": kin.lower, "upper": kin.upper})
     try:
         robot = ServoRobot(servo)
         plant = HardwarePlant(robot, cameras, object_name="cable")

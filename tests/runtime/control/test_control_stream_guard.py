@@ -11,28 +11,10 @@ from vitac.runtime.control import ControllerConfig
 from vitac.runtime.control.stream_guard import braking_distance, max_velocity_within
 from vitac.runtime.control.streaming import JointStreamer, streamer_limits
 from vitac.runtime.kinematics import YumiKinematics
-from vitac.runtime.robot import Robot
+from vitac.runtime.robots.command_log import CommandLog
 
 PERIOD, DT = 0.004, 1.0 / 30.0
 CAP = 0.4
-
-
-class CommandLog(Robot):
-    """Delegates to a robot and keeps every joint command it was sent."""
-
-    def __init__(self, inner: Robot):
-        self.inner, self.sent = inner, []
-        self.servo_period = inner.servo_period
-
-    def read_state(self):
-        return self.inner.read_state()
-
-    def command_joints(self, positions, velocities=None):
-        self.sent.append(np.array(positions, float))
-        return self.inner.command_joints(positions, velocities)
-
-    def command_grippers(self, openings):
-        return self.inner.command_grippers(openings)
 
 
 def tcp_speeds(kin: YumiKinematics, q: np.ndarray, period: float = PERIOD) -> np.ndarray:
