@@ -33,7 +33,10 @@ Motion safety, measured on the commands sent (lockstep simulator, no model, ~1 s
   policy asks 0.3 m/s or 2 m/s of the right TCP [m/s]; target <= ``max_tcp_speed_mps``
   (0.4), every tick, both TCPs (:mod:`vitac.runtime.control.stream_guard`);
   ``stream_guard_scaled_ticks_<request>``: the ticks whose step the guard shortened;
-- ``stream_guard_cost_per_tick``: the per-tick guard (joint range + TCP speed) [us].
+- ``stream_guard_cost_per_tick``: the per-tick guard (joint range + TCP speed) [us];
+- ``collision_check_per_solve``: the capsule collision check of one configuration, as the
+  controller runs it on every IK solution [us], on the 2 m/s run's streamed commands, and
+  ``streamed_min_clearance`` over them [mm] with its pair.
 
 Baseline ``platform_floor_*``: the same figures for a bare 250 Hz ``SCHED_FIFO`` sleep loop
 in a fresh interpreter that does nothing else: what the OS (or VM) delivers at all. On a
@@ -58,7 +61,7 @@ from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
 from vitac.runtime.errors import ModelError
 from vitac.runtime.policy_base import Policy, PolicyOutput
 
-__all__ = ["run", "SwayPolicy", "DriftPolicy", "streamed_tcp_speed", "stream_guard_cost_us"]
+__all__ = ["run", "SwayPolicy", "DriftPolicy", "streamed_tcp_speed", "stream_guard_cost_us", "collision_check_cost"]
 
 
 
@@ -215,7 +218,28 @@ def streamed_tcp_speed(request_mps: float, seconds: float = 1.0) -> dict:
             c.close()
     speed = {arm: float((np.linalg.norm(np.diff(poses[:, 7 * i:7 * i + 3], axis=0), axis=1) / 0.004).max())
              for i, arm in enumerate(("left", "right"))}
-    return {"speed": speed, "ticks": len(log.sent), "guard": summary.timing.get("stream_guard", {})}
+    return {"speed": speed, "ticks": len(log.sent), "guard": summary.timing.get("stream_guard", {}),
+            "sent": log.sent}
+
+
+def collision_check_cost(sent: list[np.ndarray]) -> tuple[np.ndarray, float, tuple[str, str]]:
+    """The capsule collision check (:mod:`vitac.runtime.kinematics.collision`) on streamed commands:
+    its cost per configuration [us] (the controller runs it once per IK solution) and the
+    smallest clearance over them [m] with its pair."""
+    from vitac.runtime.kinematics import YumiKinematics
+    from vitac.runtime.kinematics.collision import CollisionModel
+
+    model = CollisionModel(YumiKinematics())
+    for q in sent[:3]:  # warm-up
+        model.check(q)
+    cost, clearance, pair = [], np.inf, ("", "")
+    for q in sent:
+        t0 = time.perf_counter()
+        report = model.check(q)
+        cost.append((time.perf_counter() - t0) * 1e6)
+        if report.distance_m < clearance:
+            clearance, pair = report.distance_m, report.pair
+    return np.asarray(cost), float(clearance), pair
 
 
 def stream_guard_cost_us(ticks: int = 2000) -> np.ndarray:
@@ -298,6 +322,12 @@ def run(options: BenchOptions) -> BenchReport:
                                          target=f"<= {cap} (max_tcp_speed_mps), every tick", of=r["ticks"]))
         report.results.append(figure(f"stream_guard_scaled_ticks_{request:g}mps_request",
                                      r["guard"].get("speed_scaled_ticks", 0), "count", of=r["ticks"]))
+        if request == 2.0:
+            cost, clearance, pair = collision_check_cost(r["sent"])
+            report.results.append(summarise("collision_check_per_solve", cost, "us",
+                                            note="capsule check of one configuration (run once per IK solution)"))
+            report.results.append(figure("streamed_min_clearance", clearance * 1e3, "mm", pair=list(pair),
+                                         of=len(r["sent"])))
     report.results.append(summarise("stream_guard_cost_per_tick", stream_guard_cost_us(), "us"))
     a, s_ = results["async_process"]["periods_ms"], results["sync"]["periods_ms"]
     report.baselines.append(figure("sync_max_gap", float(s_.max()), "ms", source="measured in this run"))

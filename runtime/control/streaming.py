@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import ruckig
 
-from vitac.runtime.control.stream_guard import GuardStats, TcpSpeedGuard, max_velocity_within, tcp_guard_spec
+from vitac.runtime.control.stream_guard import GuardStats, TcpSpeedGuard, braking_distance, max_velocity_within, tcp_guard_spec
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
 if TYPE_CHECKING:  # the servo process's child imports this module: keep it light
@@ -181,6 +181,7 @@ class JointStreamer(StreamState):
         v_brake = max_velocity_within(room, self.max_acceleration, self.max_jerk,
                                       coast_s=self.hold_after_s + 2.0 * self.period)
         v = np.sign(v) * np.minimum(np.abs(v), v_brake)
+        v = self._without_windup(p, v, float(arrival_s))
         self._inp.control_interface = ruckig.ControlInterface.Position
         self._inp.target_position = list(p)
         self._inp.target_velocity = list(v)
@@ -189,6 +190,33 @@ class JointStreamer(StreamState):
         self._time_to_target = max(0.0, float(arrival_s))
         self._stopping = False
         return p
+
+    def _without_windup(self, p: np.ndarray, v: np.ndarray, arrival_s: float) -> np.ndarray:
+        """The feed-forward a joint can reach at ``p`` without first moving away from it.
+
+        Asking Ruckig to arrive at ``p`` [rad] with velocity ``v`` [rad/s] when the
+        displacement ``d = p - p0`` is too short to reach that speed under the jerk and
+        acceleration limits makes it *wind up*: back away first to gain room, then run at the
+        target. Measured on the simulator before this bound: from rest, the first waypoints of
+        a 2 m/s TCP request (clamped to 0.4 m/s) asked 1.2 rad/s of the right shoulder 0.04 rad
+        ahead, and the stream backed the gripper 29 mm the wrong way, into the holding arm's
+        forearm. Per joint the arrival speed along ``d`` is bounded by what the joint reaches
+        over ``|d|`` (the time reverse of :func:`~vitac.runtime.control.stream_guard.braking_distance`,
+        crediting the speed it already has along ``d``, debiting the braking of a speed
+        against it), times 0.9; a feed-forward against ``d`` is dropped. In steady motion the
+        bound is above the waypoints' own speed, so passing through waypoints is kept.
+        """
+        if arrival_s <= 0.0:
+            return v
+        d = p - self._position
+        direction = np.sign(d)
+        v0_along = direction * self._velocity
+        credit = np.where(v0_along >= 0.0, braking_distance(v0_along, self.max_acceleration, self.max_jerk),
+                          -braking_distance(v0_along, self.max_acceleration, self.max_jerk))
+        room = np.maximum(np.abs(d) + credit, 0.0)
+        reachable = 0.9 * max_velocity_within(room, self.max_acceleration, self.max_jerk)
+        along = direction * v  # > 0: the feed-forward points the way the joint must go
+        return direction * np.minimum(np.maximum(along, 0.0), reachable)
 
     def stop(self) -> None:
         """Decelerate to rest, jerk-limited (the controlled stop); idempotent."""

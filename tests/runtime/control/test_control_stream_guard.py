@@ -42,6 +42,28 @@ def test_every_streamed_command_keeps_both_tcps_under_the_cap(tmp_path, request_
         assert s.timing["stream_guard"]["speed_scaled_ticks"] > 0
 
 
+@pytest.mark.parametrize("request_mps", [0.3, 2.0])
+def test_the_stream_never_winds_up_against_the_requested_direction(tmp_path, request_mps):
+    """From rest, a request along -y moves the streamed right TCP along -y from the first tick
+    (no Ruckig wind-up backing it toward the holding arm), and no streamed command comes within
+    the collision margin of the other arm."""
+    from vitac.runtime.kinematics.collision import CollisionModel
+
+    c = sim_controller(tmp_path, HoldPolicy(drift=(0.0, -request_mps, 0.0)),
+                       config={"max_duration_s": 0.6, "contact_lost_frames": 1000, "record": False})
+    env = c.plant.env
+    log = CommandLog(env.robot)
+    c.plant.begin = lambda seed, label=None: (env.reset(seed), setattr(c.plant, "robot", log))
+    c.run_episode(timeout=60)
+    sent = np.array(log.sent)
+    y = np.array([c.kin.ee_pose(q)[8] for q in sent])
+    clearance = min(CollisionModel(c.kin).check(q).distance_m for q in sent[::4])
+    c.close()
+    assert y.max() - y[0] <= 1e-3, f"the right TCP backed {1e3 * (y.max() - y[0]):.1f} mm against the request"
+    assert y[-1] < y[0] - 0.05
+    assert clearance > 0.0
+
+
 def test_the_servo_process_child_guards_its_stream_too():
     """The child's streamer (built from streamer_limits' spec) keeps both TCPs under the cap on its rows."""
     from vitac.runtime.control.servo_process import ServoProcess
