@@ -48,7 +48,7 @@ from vitac.runtime.control.states import ControllerState, ControllerStatus, Faul
 from vitac.runtime.control.step_record import RunPhase, RunSummary
 from vitac.runtime.control.subscribers import EventStream, RunSubscriber
 from vitac.runtime.control.tracing_run import TracingRun
-from vitac.runtime.errors import ConfigError
+from vitac.runtime.errors import ConfigError, ControllerError
 from vitac.runtime.policy_base import Policy
 
 __all__ = ["TracingController"]
@@ -212,7 +212,12 @@ class TracingController:
             if source is None and self.policy is None:
                 raise StartRefused("no model loaded", self._state)
             seed = self.seed + self._runs_started
-            self.plant.begin(seed, params.object_label)
+            try:
+                self.plant.begin(seed, params.object_label)  # hardware: re-anchors at the measured state
+            except StartRefused:
+                raise
+            except ControllerError as exc:  # no fresh measurement: nothing may move
+                raise StartRefused(f"cannot start from the measured robot state: {exc}", self._state) from None
             self._set_reference()
             frames = self.plant.read_frames()
             tactile = frames.get("tactile")
@@ -304,8 +309,6 @@ class TracingController:
         self.start(params, source, subscribers)
         summary = self.wait(timeout)
         if summary is None:
-            from vitac.runtime.errors import ControllerError
-
             self.stop()
             self.wait(10.0)
             raise ControllerError(f"the trace did not finish within {timeout} s (stopped)")

@@ -110,6 +110,26 @@ def test_stop_is_controlled_idempotent_and_holds_the_grasp(tmp_path):
     c.close()
 
 
+def test_a_start_that_cannot_anchor_at_the_measured_state_is_refused_and_records_nothing(tmp_path):
+    """A robot without fresh feedback at start (EgmRobot.reanchor raises LinkError) -> StartRefused
+    naming the cause, state unchanged, no episode file, and a later start works."""
+    from vitac.runtime.robots.egm import LinkError
+
+    c = sim_controller(tmp_path, HoldPolicy(), config={"max_duration_s": 0.3})
+    begin = c.plant.begin
+
+    def stale(seed, label=None):
+        raise LinkError("EGM right arm: no feedback within feedback_timeout_s (0.05 s)")
+
+    c.plant.begin = stale
+    with pytest.raises(StartRefused, match="measured robot state.*right arm") as info:
+        c.start()
+    assert info.value.state == ControllerState.IDLE and not list(tmp_path.glob("*.hdf5*"))
+    c.plant.begin = begin
+    assert c.run_episode(timeout=60).state == ControllerState.STOPPED
+    c.close()
+
+
 def test_start_refuses_without_a_model_and_while_running(tmp_path):
     """No model -> StartRefused('no model'); a second start while running -> 'already running'."""
     c = sim_controller(tmp_path, None)
