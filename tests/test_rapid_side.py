@@ -198,9 +198,10 @@ def test_egm_setup_uses_the_udp_device_joint_mode_and_a_comm_timeout(sources, ar
     assert ident == "egm_id" and value(text, config) == "default"
     assert value(text, device) == task.removeprefix("T_")
     assert optional.get("Joint") is True, "EGM must run in joint mode (the driver streams joints)"
-    timeout = value(text, optional["CommTimeout"])
+    comm_timeout_s = value(text, optional["CommTimeout"])  # a configured value in the RAPID file, not a timing
     # longer than the driver's own link check: the driver faults first, the robot then holds
-    assert isinstance(timeout, float) and EgmConfig().feedback_timeout_s < timeout <= 5.0
+    assert isinstance(comm_timeout_s, float)
+    assert EgmConfig().feedback_timeout_s < comm_timeout_s <= 5.0
 
 
 @pytest.mark.parametrize("arm", ARMS)
