@@ -79,8 +79,3 @@ class ActionSource(abc.ABC):
     def timing(self) -> dict[str, Any]:
         """Figures for the episode's ``timing`` (latencies, starved steps); {} if none."""
         return {}
-
-    @property
-    def latency_estimate_s(self) -> float:
-        """Expected time from an observation to its action [s] (0 for an immediate source)."""
-        return 0.0

@@ -138,14 +138,6 @@ class PolicySource(ActionSource):
             out["inference_ms_median"] = float(np.median(self.compute_samples) * 1e3)
         return out
 
-    @property
-    def latency_estimate_s(self) -> float:
-        return self.runner.latency_estimate_s
-
-    @property
-    def starved_steps(self) -> int:
-        return self.runner.starved_steps
-
     # ------------------------------------------------------------------ helpers
     def _request(self, observation: Observation) -> InferenceRequest:
         frames, images = observation.frames, {}
