@@ -24,8 +24,10 @@ robot:                             # vitac.runtime.robots.egm.EgmConfig + camera
   object: shoelace
   object_kind: 1d
   cameras:
-    top: {source: 0, width: 1280, height: 720, fps: 30}          # ZED 2 left image, or a GStreamer pipeline string
-    tactile: {source: /dev/video2, width: 640, height: 480, fps: 30}
+    # capture_latency_s: exposure -> arrival, measured once per camera (docs/robot-bringup.md);
+    # frames are stamped with their capture time so each chunk starts where its picture was taken
+    top: {source: 0, width: 1280, height: 720, fps: 30, capture_latency_s: 0.10}  # example latencies: measure yours; ZED 2 left image or a GStreamer pipeline
+    tactile: {source: /dev/video2, width: 640, height: 480, fps: 30, capture_latency_s: 0.07}
 
 controller:                        # vitac.runtime.control.ControllerConfig
   completion_threshold: 0.985

@@ -52,14 +52,21 @@ class OpenCVCamera(Camera):
         width: requested frame width [px] (None = the device default).
         height: requested frame height [px].
         fps: requested frame rate [Hz].
+        capture_latency_s: time from the exposure to the frame's arrival here [s]; the
+            frame's timestamp is ``arrival - capture_latency_s``, its capture time, so the
+            controller can start a chunk at the moment the picture shows (a USB camera is
+            typically 50-150 ms; measure it once per camera, see ``docs/robot-bringup.md``).
         clock: timestamp source [s] (``time.monotonic``).
     """
 
     def __init__(self, source: int | str, name: str = "camera", width: int | None = None,
-                 height: int | None = None, fps: float | None = None,
+                 height: int | None = None, fps: float | None = None, capture_latency_s: float = 0.0,
                  clock: Callable[[], float] = time.monotonic):
+        if not (np.isfinite(capture_latency_s) and 0.0 <= capture_latency_s < 2.0):
+            raise InputError(f"cameras.{name}.capture_latency_s", "a latency in [0, 2) s", repr(capture_latency_s))
         self.source, self.name = source, name
         self.width, self.height, self.fps = width, height, fps
+        self.capture_latency_s = float(capture_latency_s)
         self.clock = clock
         self._cap = None
         self._index = -1
@@ -103,7 +110,7 @@ class OpenCVCamera(Camera):
         if self._cap is None:
             self.start()
         ok, bgr = self._cap.read()
-        stamp = self.clock()
+        stamp = self.clock() - self.capture_latency_s
         if not ok or bgr is None:
             raise CaptureError(self.name, f"no frame from {self.source!r} (stream ended or device lost)")
         if bgr.ndim == 2:

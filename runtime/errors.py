@@ -58,6 +58,14 @@ class EpisodeError(VitacError):
         super().__init__(f"episode file {str(path)!r}: {reason}")
 
 
+class EpisodeCorruptError(EpisodeError):
+    """An episode file fails a checksum or cannot be read back (truncated, bit-flipped)."""
+
+
+class EpisodeStorageError(EpisodeError):
+    """An episode file cannot be written: the directory is read-only, missing or full."""
+
+
 class KinematicsError(VitacError):
     """Kinematic model problems (bad URDF, unknown joint or frame, IK failure)."""
 

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Any, Literal
+import math
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -45,6 +46,13 @@ SCHEMA_KEY = "vitac_schema"
 METADATA_KEY = "vitac_metadata"
 #: The image inputs of the graph, in input order after ``state``.
 CAMERA_NAMES: tuple[str, str] = ("top", "tactile")
+#: Highest control rate a model may declare [Hz] (the servo loop runs at 250 Hz).
+MAX_FPS = 1000.0
+#: Largest image side a model may declare [px].
+MAX_IMAGE_PX = 8192
+
+#: A JSON number that must be finite (NaN / Infinity, which ``json.loads`` accepts, are refused).
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class MetadataError(ModelError):
@@ -99,8 +107,8 @@ class CameraMetadata(_Doc):
     """
 
     preprocessing: dict[str, Any]
-    height: int
-    width: int
+    height: int = Field(gt=0, le=MAX_IMAGE_PX)
+    width: int = Field(gt=0, le=MAX_IMAGE_PX)
 
     @model_validator(mode="after")
     def _size_matches_preprocessing(self) -> "CameraMetadata":
@@ -116,16 +124,25 @@ class CameraMetadata(_Doc):
 class NormalisationStats(_Doc):
     """The statistics baked into the graph: ``x_norm = (x - mean) / std`` per element (raw units)."""
 
-    state_mean: list[float]
-    state_std: list[float]
-    action_mean: list[float]
-    action_std: list[float]
+    state_mean: list[FiniteFloat]
+    state_std: list[FiniteFloat]
+    action_mean: list[FiniteFloat]
+    action_std: list[FiniteFloat]
 
     @field_validator("state_mean", "state_std", "action_mean", "action_std")
     @classmethod
     def _sixteen(cls, v: list[float]) -> list[float]:
         if len(v) != STATE_DIM:
             raise ValueError(f"expected {STATE_DIM} values, got {len(v)}")
+        return v
+
+    @field_validator("state_std", "action_std")
+    @classmethod
+    def _positive(cls, v: list[float]) -> list[float]:
+        bad = [i for i, x in enumerate(v) if not x > 0]
+        if bad:
+            raise ValueError(f"standard deviations must be > 0 (the graph divides by them); element(s) {bad} "
+                             f"are {[v[i] for i in bad]}")
         return v
 
 
@@ -209,8 +226,8 @@ class ModelMetadata(_Doc):
         export: how it was exported.
     """
 
-    fps: float
-    chunk_size: int
+    fps: float = Field(gt=0, le=MAX_FPS, allow_inf_nan=False)
+    chunk_size: int = Field(ge=1, le=100_000)
     state_space: Literal["cartesian", "joint"]
     state_names: list[str]
     action_names: list[str]
@@ -224,8 +241,8 @@ class ModelMetadata(_Doc):
 
     @model_validator(mode="after")
     def _consistent(self) -> "ModelMetadata":
-        if self.fps <= 0:
-            raise ValueError(f"fps must be positive, got {self.fps}")
+        if not (math.isfinite(self.fps) and self.fps > 0):  # also held by the field's constraints
+            raise ValueError(f"fps must be a finite number > 0, got {self.fps}")
         if self.chunk_size <= 0:
             raise ValueError(f"chunk_size must be positive, got {self.chunk_size}")
         expected = list(element_names(self.state_space))

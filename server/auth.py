@@ -4,6 +4,11 @@ The token comes from the config (``api.token``), else the ``VITAC_API_TOKEN`` en
 variable, else ``api.token_file``; it is compared in constant time
 (:func:`secrets.compare_digest`). No token configured = open API, which is allowed only on
 a loopback bind (see :func:`vitac.server.daemon.check_bind`).
+
+The token travels in the ``Authorization: Bearer`` header. Only the GET streams a browser
+opens without headers (``<img src>`` for ``/v1/stream/*.mjpg``, ``EventSource`` for
+``/v1/events``) may give it as ``?token=``; anywhere else a URL token is refused with a 401
+saying so (URLs end up in logs, proxies and browser history).
 """
 from __future__ import annotations
 
@@ -45,8 +50,19 @@ def resolve_token(api: ApiConfig, environ: dict[str, str] | None = None) -> tupl
     return None, "none"
 
 
+#: where a token in the URL (``?token=``) is accepted: GET streams a browser opens with
+#: ``<img src>`` or ``EventSource``, which cannot set headers. Everywhere else it is refused
+#: (a URL ends up in logs, proxies and browser history), mutating calls above all.
+QUERY_TOKEN_HINT = ("send the token in the Authorization header (Bearer); ?token= is accepted only on "
+                    "GET /v1/stream/*.mjpg and GET /v1/events")
+
+
 class TokenGuard:
-    """A FastAPI dependency: 401 without credentials, 403 with a wrong token."""
+    """Checks the bearer token: 401 without credentials, 403 with a wrong token.
+
+    Used as a FastAPI dependency (header only) and by :mod:`vitac.server.body_limit`
+    before a body is read; :meth:`check` is the shared test.
+    """
 
     def __init__(self, token: str | None):
         self._token = token.encode() if token else None
@@ -55,15 +71,37 @@ class TokenGuard:
     def enabled(self) -> bool:
         return self._token is not None
 
-    def __call__(self, request: Request) -> None:
+    def check(self, authorization: str | None, query_token: str | None = None,
+              allow_query: bool = False) -> tuple[int, str] | None:
+        """None when allowed, else (HTTP status, reason).
+
+        Args:
+            authorization: the ``Authorization`` header, if any.
+            query_token: the ``token`` query parameter, if any.
+            allow_query: whether ``query_token`` counts (GET streams only).
+        """
         if self._token is None:
-            return
-        header = request.headers.get("authorization", "")
-        scheme, _, value = header.partition(" ")
-        if not value and "token" in request.query_params:  # <img src> cannot send headers
-            scheme, value = "bearer", request.query_params["token"]
-        if scheme.lower() != "bearer" or not value:
-            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token",
-                                headers={"WWW-Authenticate": "Bearer"})
+            return None
+        scheme, _, value = (authorization or "").partition(" ")
+        if not value and query_token is not None:
+            if not allow_query:
+                return status.HTTP_401_UNAUTHORIZED, f"token in the URL refused: {QUERY_TOKEN_HINT}"
+            scheme, value = "bearer", query_token
+        if scheme.lower() != "bearer" or not value.strip():
+            return status.HTTP_401_UNAUTHORIZED, "missing bearer token"
         if not secrets.compare_digest(value.strip().encode(), self._token):
-            raise HTTPException(status.HTTP_403_FORBIDDEN, "invalid token")
+            return status.HTTP_403_FORBIDDEN, "invalid token"
+        return None
+
+    def authorised(self, request: Request, allow_query: bool = False) -> bool:
+        """Whether ``request`` carries the token (True with no token configured)."""
+        return self.check(request.headers.get("authorization"), request.query_params.get("token"),
+                          allow_query) is None
+
+    def __call__(self, request: Request, allow_query: bool = False) -> None:
+        problem = self.check(request.headers.get("authorization"), request.query_params.get("token"),
+                             allow_query and request.method == "GET")
+        if problem is not None:
+            code, reason = problem
+            headers = {"WWW-Authenticate": "Bearer"} if code == status.HTTP_401_UNAUTHORIZED else None
+            raise HTTPException(code, reason, headers=headers)

@@ -1,9 +1,14 @@
 """``vitac bench api``: /v1/status latency under 100 concurrent pollers during a simulated
-trace, and the servo loop's period with and without that load.
+trace, the servo loop's period with and without that load, the API's answer time with N
+idle peers (up to and past ``api.max_connections``), and the MJPEG frame rate per client
+with 50 SSE clients beside 20 MJPEG clients vs without them.
 
-The daemon (uvicorn + the real-time simulated controller, scripted-expert policy) runs in
-this process, as on the robot; the pollers run in a separate process (they are clients),
-each looping ``GET /v1/status`` on a keep-alive connection for the trace's duration.
+The daemon (uvicorn configured as ``vitac serve`` configures it + the real-time simulated
+controller, scripted-expert policy) runs in this process, as on the robot; the pollers run
+in a separate process (they are clients), each looping ``GET /v1/status`` on a keep-alive
+connection for the trace's duration. Idle peers and stream clients are raw loopback sockets
+in this process (:mod:`vitac.server.bench_clients`), stream clients from several 127.0.0.x
+source addresses so the per-client caps (default config) are not what is measured.
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import uvicorn
 
 from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
@@ -64,6 +70,57 @@ def _trace(controller: Any, seconds: float, load: tuple[str, int] | None) -> tup
     return summary.timing, latencies
 
 
+def _health_ms(port: int) -> float:
+    """Connect, ``GET /v1/health``, read the whole answer, on a new connection: [ms]."""
+    t = time.perf_counter()
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+        reply = b""
+        while chunk := s.recv(65536):
+            reply += chunk
+    if not reply.startswith(b"HTTP/1.1 200"):
+        raise RuntimeError(f"/v1/health answered {reply[:60]!r}")
+    return (time.perf_counter() - t) * 1e3
+
+
+def _idle_flood(port: int, limits: Any, peers: int, samples: int) -> dict[str, Any]:
+    """Health latency with ``peers`` idle connections open (opened just before, so within the
+    head timeout); the idle peers are closed afterwards."""
+    evicted0 = limits.evicted
+    idle = [socket.create_connection(("127.0.0.1", port), timeout=10) for _ in range(peers)]
+    try:
+        time.sleep(0.2)
+        lat = [_health_ms(port) for _ in range(samples)]
+        open_now = len(limits.idle)
+    finally:
+        for s in idle:
+            s.close()
+    deadline = time.monotonic() + 10
+    while len(limits.idle) > 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return summarise(f"health_latency_{peers}_idle_peers", lat, "ms", idle_peers=peers,
+                     evicted=limits.evicted - evicted0, idle_connections_held=open_now,
+                     under_100ms=sum(x < 100.0 for x in lat) / len(lat))
+
+
+def _stream_rates(port: int, token: str | None, sse_n: int, mjpeg_n: int, seconds: float) -> dict[str, Any]:
+    """MJPEG frames per second per client (and SSE events per client) with ``sse_n`` SSE and
+    ``mjpeg_n`` MJPEG clients reading for ``seconds``."""
+    from vitac.server.bench_clients import close_all, open_stream, pump
+
+    sse = [open_stream(port, "/v1/events", "sse", source=f"127.0.0.{10 + i // 5}") for i in range(sse_n)]
+    mjpeg = [open_stream(port, "/v1/stream/top.mjpg", "mjpeg", token, source=f"127.0.1.{10 + i // 4}")
+             for i in range(mjpeg_n)]
+    try:
+        pump(sse + mjpeg, seconds)
+    finally:
+        close_all(sse + mjpeg)
+    refused = [c.status for c in sse + mjpeg if c.status != 200]
+    if refused:
+        raise RuntimeError(f"stream clients refused: {refused}")
+    return {"fps": [c.frames / seconds for c in mjpeg], "sse_events": [c.frames for c in sse]}
+
+
 def run(options: BenchOptions) -> BenchReport:
     from vitac.runtime.control import build_sim_controller
     from vitac.runtime.config import build_config
@@ -71,34 +128,57 @@ def run(options: BenchOptions) -> BenchReport:
     from vitac.server.main import build_app
     import tempfile
 
-    from vitac.server.daemon import SWITCH_INTERVAL_S
+    from vitac.runtime.control import TraceParams
+    from vitac.server.connections import ConnectionLimits, ensure_descriptor_budget
+    from vitac.server.daemon import SWITCH_INTERVAL_S, uvicorn_config
 
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the daemon does
     seconds = 4.0 if options.quick else 12.0
+    stream_s = 3.0 if options.quick else 8.0
+    samples = 20 if options.quick else 50
     pollers = 100
+    token = "bench-token-0123456789abcdef"
     episodes = tempfile.mkdtemp(prefix="vitac-bench-api-")
     controller = build_sim_controller("cable", policy="expert", episodes_dir=episodes, realtime=True,
                                       image_size=128, config={"deadline_fault": False, "record": False})
     port = _free_port()
-    config = build_config(DaemonConfig, {"api": {"port": port}})
-    app = build_app(controller, config, None)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
+    config = build_config(DaemonConfig, {"api": {"port": port, "token": token}})
+    cap = config.api.max_connections
+    ensure_descriptor_budget(2 * (cap + cap // 2))  # both ends of every idle peer live in this process
+    app = build_app(controller, config, token)
+    limits = ConnectionLimits(cap, config.api.header_timeout_s)
+    server = uvicorn.Server(uvicorn_config(app, config, limits, host="127.0.0.1"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     while not server.started:
         time.sleep(0.01)
+    floods, streams = [], {}
     try:
         quiet, _ = _trace(controller, seconds, None)
         loaded, lat = _trace(controller, seconds, (f"http://127.0.0.1:{port}/v1/status", pollers))
+        for peers in (0, cap // 4, cap // 2, cap - 8, cap + cap // 2):
+            floods.append(_idle_flood(port, limits, peers, samples))
+        for name, sse_n, mjpeg_n in (("alone_1", 0, 1), ("alone_20", 0, 20), ("with_50_sse", 50, 20)):
+            controller.start(TraceParams(max_duration_s=stream_s + 10))  # events flow during each phase
+            streams[name] = _stream_rates(port, token, sse_n, mjpeg_n, stream_s)
+            streams[name]["trace_running_throughout"] = controller.status().state.value == "running"
+            controller.stop()
+            controller.wait(30)
     finally:
         app.state.shutting_down.set()
         server.should_exit = True
         thread.join(10)
+        app.state.view_hub.close()
         controller.close()
     ok = [x for x in lat if x >= 0]
     nominal_ms = 4.0
+    api = config.api
     report = BenchReport("api", config={"pollers": pollers, "trace_s": seconds, "servo_rate_hz": 250,
-                                        "policy": "scripted expert", "image_size": 128})
+                                        "policy": "scripted expert", "image_size": 128,
+                                        "max_connections": cap, "header_timeout_s": api.header_timeout_s,
+                                        "stream_fps": api.stream_fps, "stream_s": stream_s,
+                                        "sse_clients_max": api.sse_clients_max,
+                                        "stream_clients_max": api.stream_clients_max})
     report.results.append(summarise("status_latency_100_pollers", ok, "ms", errors=len(lat) - len(ok),
                                     requests_per_s=len(ok) / seconds))
     for name, t in (("no_load", quiet), ("100_pollers", loaded)):
@@ -107,4 +187,14 @@ def run(options: BenchOptions) -> BenchReport:
                                          "ms", p50_ms=t.get("servo_period_p50_ms"),
                                          missed_deadlines=t.get("missed_deadlines"),
                                          max_gap_ms=t.get("max_servo_gap_ms")))
+    report.results.extend(floods)
+    alone = float(np.median(streams["alone_20"]["fps"]))
+    for name, doc in streams.items():
+        extra = {"clients": len(doc["fps"]), "sse_clients": len(doc["sse_events"]),
+                 "trace_running_throughout": doc["trace_running_throughout"]}
+        if doc["sse_events"]:
+            extra["sse_events_per_client_median"] = float(np.median(doc["sse_events"]))
+        report.results.append(summarise(f"mjpeg_fps_per_client_{name}", doc["fps"], "Hz", **extra))
+    report.results.append(figure("mjpeg_fps_with_50_sse_vs_alone", float(np.median(streams["with_50_sse"]["fps"]))
+                                 / alone, "x", min_ratio=min(streams["with_50_sse"]["fps"]) / alone))
     return report

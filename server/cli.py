@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from vitac.runtime.config import build_config, load_config
@@ -50,10 +49,12 @@ def config_from_args(args: argparse.Namespace) -> DaemonConfig:
 
 def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
     """Validate what the daemon would only see at start-up: the controller and robot
-    sections against their own models, and that the model file exists.
+    sections against their own models, that the model file exists and that the episodes
+    directory is not a file (nor under one).
 
     Raises:
-        ConfigError: naming the field (``controller.max_tcp_speed_mps``, ``robot.ports``, ``model``).
+        ConfigError: naming the field (``controller.max_tcp_speed_mps``, ``robot.ports``, ``model``,
+            ``episodes_dir``).
     """
     from vitac.runtime.control import ControllerConfig
     from vitac.runtime.errors import ConfigError
@@ -75,6 +76,9 @@ def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
             raise ConfigError("robot.cameras", sorted(cams), "expected 'top' and 'tactile' entries", file)
     if config.model is not None and not Path(config.model).is_file():
         raise ConfigError("model", str(config.model), "model file does not exist", file)
+    from vitac.runtime.episode.files import check_episodes_dir
+
+    check_episodes_dir(config.episodes_dir, create=False, file=file)  # a file (or under one): refused
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.check_config}: ok (backend {config.backend}, api {config.api.host}:{config.api.port})")
         return 0
     config = config_from_args(args)
+    from vitac.runtime.episode.files import check_episodes_dir
+
+    check_episodes_dir(config.episodes_dir, file=args.config)  # created here; a file is a clear ConfigError
     from vitac.server.logs import configure_logging
     from vitac.server.daemon import serve
 

@@ -25,6 +25,19 @@ class ApiConfig(ConfigModel):
         token_file: file whose first line is the bearer token.
         cors_origins: allowed CORS origins; empty (the default) means no CORS headers at all.
         stream_fps: frame rate of the MJPEG views [Hz].
+        max_connections: open TCP connections at most; past it the connection idle longest
+            (no request in progress) is closed, else the new one (see :mod:`vitac.server.connections`).
+        header_timeout_s: a connection must deliver a complete request head within this
+            time of opening (or of its previous response) [s], else it is closed.
+        keep_alive_s: idle time after a response before a keep-alive connection is closed [s].
+        max_header_bytes: size of a request head at most [bytes] (larger: 400).
+        max_body_bytes: size of a request body at most [bytes] (larger: 413, refused unread).
+        body_timeout_s: time to receive a whole request body at most [s] (slower: 408).
+        sse_clients_max: open ``/v1/events`` streams at most (over: 503).
+        sse_clients_per_peer: open event streams per client address at most (over: 429).
+        sse_clients_reserved: of ``sse_clients_max``, slots only a client with the token may take.
+        stream_clients_max: open MJPEG views at most, both views together (over: 503).
+        stream_clients_per_peer: open MJPEG views per client address at most (over: 429).
     """
 
     host: str = "127.0.0.1"
@@ -32,7 +45,25 @@ class ApiConfig(ConfigModel):
     token: str | None = Field(None, min_length=16)
     token_file: Path | None = None
     cors_origins: list[str] = []
-    stream_fps: float = Field(10.0, gt=0, le=60)
+    stream_fps: float = Field(10.0, gt=0, le=60, allow_inf_nan=False)
+    max_connections: int = Field(1000, ge=8, le=60000)
+    header_timeout_s: float = Field(10.0, gt=0, le=300, allow_inf_nan=False)
+    keep_alive_s: int = Field(5, ge=1, le=300)
+    max_header_bytes: int = Field(16384, ge=1024, le=1 << 20)
+    max_body_bytes: int = Field(65536, ge=1024, le=1 << 26)
+    body_timeout_s: float = Field(10.0, gt=0, le=300, allow_inf_nan=False)
+    sse_clients_max: int = Field(64, ge=1, le=10000)
+    sse_clients_per_peer: int = Field(8, ge=1, le=10000)
+    sse_clients_reserved: int = Field(8, ge=0, le=10000)
+    stream_clients_max: int = Field(32, ge=1, le=10000)
+    stream_clients_per_peer: int = Field(8, ge=1, le=10000)
+
+    @model_validator(mode="after")
+    def _reserve_below_total(self) -> "ApiConfig":
+        if self.sse_clients_reserved >= self.sse_clients_max:
+            raise ValueError(f"sse_clients_reserved ({self.sse_clients_reserved}) must be below "
+                             f"sse_clients_max ({self.sse_clients_max})")
+        return self
 
 
 class SimBackendConfig(ConfigModel):

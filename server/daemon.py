@@ -15,6 +15,7 @@ import uvicorn
 from vitac.runtime.errors import ConfigError
 from vitac.server.auth import resolve_token
 from vitac.server.config import DaemonConfig, is_loopback
+from vitac.server.connections import ConnectionLimits, ensure_descriptor_budget, uvicorn_options
 from vitac.server.main import build_app
 
 log = logging.getLogger("vitac.server")
@@ -73,10 +74,22 @@ class _Server(uvicorn.Server):
             self._captured_signals.clear()
 
 
+def uvicorn_config(app: Any, config: DaemonConfig, limits: ConnectionLimits, **overrides: Any) -> uvicorn.Config:
+    """The uvicorn configuration of the daemon: connections bounded (count, request-head and
+    keep-alive timeouts, head size; :mod:`vitac.server.connections`), no access log, and no
+    logging setup of uvicorn's own (its records reach the root handler and its repeat limiter)."""
+    options: dict[str, Any] = dict(host=config.api.host, port=config.api.port, log_level="warning",
+                                   log_config=None, access_log=False, timeout_graceful_shutdown=5,
+                                   lifespan="off", **uvicorn_options(config.api, limits))
+    options.update(overrides)
+    return uvicorn.Config(app, **options)
+
+
 def serve(config: DaemonConfig, controller: Any | None = None) -> int:
     """Run the daemon until a signal; returns the exit status (0 after a clean shutdown)."""
     token, source = resolve_token(config.api)
     check_bind(config, token)
+    ensure_descriptor_budget(config.api.max_connections)
     controller = controller or build_controller(config)
     app = build_app(controller, config, token)
     log.info("vitac daemon on http://%s:%d (auth: %s, backend: %s)", config.api.host, config.api.port,
@@ -84,12 +97,12 @@ def serve(config: DaemonConfig, controller: Any | None = None) -> int:
     # The servo thread shares the GIL with request handling: hand it over sooner than
     # CPython's default 5 ms so a burst of requests cannot hold a 4 ms servo period.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    uv_config = uvicorn.Config(app, host=config.api.host, port=config.api.port, log_level="warning",
-                               access_log=False, timeout_graceful_shutdown=5, lifespan="off")
-    server = _Server(uv_config, app, controller)
+    limits = ConnectionLimits(config.api.max_connections, config.api.header_timeout_s)
+    server = _Server(uvicorn_config(app, config, limits), app, controller)
     try:
         server.run()
     finally:
+        app.state.view_hub.close()
         controller.stop()
         controller.close()
         log.info("daemon stopped; episodes in %s", controller.episodes_dir)

@@ -12,5 +12,13 @@ def get_controller(request: Request) -> Any:
 
 
 def require_token(request: Request) -> None:
-    """401/403 unless the request carries the configured bearer token (no-op without one)."""
+    """401/403 unless the ``Authorization`` header carries the bearer token (no-op without one).
+
+    A token in the URL is refused here (see :data:`vitac.server.auth.QUERY_TOKEN_HINT`).
+    """
     request.app.state.guard(request)
+
+
+def require_stream_token(request: Request) -> None:
+    """As :func:`require_token`, but a GET may give the token as ``?token=`` (``<img src>``)."""
+    request.app.state.guard(request, allow_query=True)

@@ -1,4 +1,8 @@
-"""``vitac robot check --config robot.yaml [--json] [--timeout-s 3]``: a lab's first bring-up, line by line.
+"""``vitac robot check|home|park|prepare --config robot.yaml``: a lab's first bring-up, line by line.
+
+``home``, ``park`` and ``prepare`` (the pre-trace sequence) build the controller from the
+daemon config, run the motion (slow, collision-checked; Ctrl-C brakes it) and print its
+step-by-step report; exit 0 when every step succeeded, 1 otherwise. ``check`` is read-only:
 
 Each line is ok or says why not: (1) the config loads (the loader of ``vitac serve
 --check-config``: :func:`vitac.runtime.config.load_config` of the daemon config, then
@@ -38,6 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("--json", action="store_true", help="one JSON document on stdout")
     check.add_argument("--timeout-s", type=float, default=3.0,
                        help="how long to wait for each arm's EGM feedback [s] (default 3)")
+    for name, what in (("home", "move both arms to the home posture"), ("park", "move both arms to the park posture"),
+                       ("prepare", "the pre-trace sequence: open, move to the start posture, reference, close, "
+                                   "confirm contact")):
+        motion = sub.add_parser(name, help=f"{what} (slow, collision-checked)")
+        motion.add_argument("--config", type=Path, required=True, help="daemon config (robot.yaml, or a sim one)")
+        motion.add_argument("--json", action="store_true", help="one JSON document on stdout")
 
 
 def load_robot_config(path: Path):
@@ -76,7 +86,31 @@ def _emit(args: argparse.Namespace, lines: list[dict]) -> None:
         print("all ok" if ok else f"{failed} check(s) failed")
 
 
+def _motion(args: argparse.Namespace) -> int:
+    from vitac.runtime.control import build_controller_from_config
+
+    try:
+        config = load_config(DaemonConfig, args.config)
+        check_sections(config, args.config)
+    except ConfigError as exc:
+        print(f"vitac robot {args.action}: {exc}", file=sys.stderr)
+        return 2
+    controller = build_controller_from_config(config.model_dump())
+    try:
+        try:
+            report = controller.prepare() if args.action == "prepare" else controller.move(args.action)
+        except KeyboardInterrupt:  # the motion thread is this one: the stop flag brakes on the next tick
+            controller.stop()
+            raise
+    finally:
+        controller.close()
+    print(json.dumps(report.to_dict(), default=float) if args.json else report.format())
+    return 0 if report.ok else 1
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.action != "check":
+        return _motion(args)
     if args.timeout_s <= 0:
         print(f"vitac robot check: error: --timeout-s must be > 0 (got {args.timeout_s})", file=sys.stderr)
         return 2

@@ -1,6 +1,7 @@
 """The robot-controller side in deploy/rapid/ matches what the EGM/RWS driver uses.
 
-Every name and number ``runtime/robots/egm.py`` relies on is taken from the driver (its
+Every name and number ``runtime/robots/egm.py`` (and its RWS gripper client
+``runtime/robots/rws_grippers.py``) relies on is taken from the driver (its
 ``EgmConfig`` defaults, or, where it has them only as inline literals, from its source
 text) and looked for in the RAPID modules and the SIO configuration: the UDP port of each
 arm, the RWS task and variable names the gripper writes (and the fake RWS controller
@@ -20,8 +21,8 @@ import yaml
 
 from conftest import REPO
 
-from vitac.runtime.robots import egm as egm_module
 from vitac.runtime.robots import fake_rws as fake_rws_module
+from vitac.runtime.robots import rws_grippers as rws_grippers_module
 from vitac.runtime.robots.egm import EgmConfig, joints_to_egm
 from vitac.runtime.spaces import ARM_JOINT_NAMES, ARMS
 
@@ -31,32 +32,31 @@ MODULES = {"left": RAPID / "VitacEgm_L.mod", "right": RAPID / "VitacEgm_R.mod"}
 SIO = RAPID / "SIO.cfg"
 BRINGUP = REPO / "docs" / "robot-bringup.md"
 #: the driver's and the fake controller's source, as imported (the literals live there)
-EGM_SOURCE = inspect.getsource(egm_module)
+RWS_SOURCE = inspect.getsource(rws_grippers_module)  # the gripper literals live there
 FAKE_RWS_SOURCE = inspect.getsource(fake_rws_module)
 
 
 # ---------------------------------------------------------------- what the driver uses
 def driver_gripper_variable() -> str:
     """The RAPID variable ``EgmRobot.command_grippers`` writes over RWS."""
-    found = set(re.findall(r"set_rapid_variable_num\(\s*\"(\w+)\"", EGM_SOURCE))
-    assert len(found) == 1, f"egm.py should write exactly one RAPID gripper variable, found {found}"
+    found = set(re.findall(r"set_rapid_variable_num\(\s*\"(\w+)\"", RWS_SOURCE))
+    assert len(found) == 1, f"rws_grippers.py should write exactly one RAPID gripper variable, found {found}"
     return found.pop()
 
 
 def driver_tasks() -> dict[str, str]:
     """arm -> the RAPID task ``command_grippers`` writes the arm's gripper variable in."""
-    m = re.search(r"for\s+i,\s*task\s+in\s+enumerate\(\(\s*\"(\w+)\",\s*\"(\w+)\"\s*\)\)", EGM_SOURCE)
-    assert m, "egm.py: the (left, right) task tuple of command_grippers not found"
+    m = re.search(r"for\s+i,\s*task\s+in\s+enumerate\(\(\s*\"(\w+)\",\s*\"(\w+)\"\s*\)\)", RWS_SOURCE)
+    assert m, "rws_grippers.py: the (left, right) task tuple of RwsGrippers.command not found"
     return dict(zip(ARMS, m.groups()))
 
 
 def driver_gripper_max_mm() -> float:
     """The largest opening the driver commands, in the RAPID variable's unit [mm]."""
-    m = re.search(r"np\.clip\(g,\s*0(?:\.0)?,\s*([0-9.]+)\)", EGM_SOURCE)
-    assert m, "egm.py: the gripper clip np.clip(g, 0.0, MAX) not found"
-    assert re.search(r"\*\s*1e3\s*\)?\s*,\s*task", EGM_SOURCE) or "* 1e3" in EGM_SOURCE, \
-        "egm.py no longer converts the opening to mm"
-    return float(m.group(1)) * 1e3
+    assert re.search(r"np\.clip\(g,\s*0(?:\.0)?,\s*GRIPPER_MAX_OPENING_M\)", RWS_SOURCE), \
+        "rws_grippers.py: the gripper clip np.clip(g, 0.0, GRIPPER_MAX_OPENING_M) not found"
+    assert "* 1e3" in RWS_SOURCE, "rws_grippers.py no longer converts the opening to mm"
+    return rws_grippers_module.GRIPPER_MAX_OPENING_M * 1e3
 
 
 def fake_rws_symbols() -> set[tuple[str, str]]:

@@ -25,6 +25,8 @@ BENCHES: dict[str, str] = {
     "train": "vitac.train.bench",
     "inference": "vitac.export.bench",
     "control": "vitac.runtime.benches.control",
+    "stop": "vitac.runtime.benches.stop",
+    "episode_list": "vitac.runtime.benches.episode_list",
     "api": "vitac.server.bench",
 }
 
@@ -42,6 +44,8 @@ ALL_OPTIONS: dict[str, dict[str, object]] = {
     "train": {"config": "small"},
     "inference": {"config": "paper"},
     "control": {"config": "paper", "repeats": 20},
+    "stop": {"quick": True},
+    "episode_list": {},
     "api": {},
 }
 

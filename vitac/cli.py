@@ -9,11 +9,25 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+#: exit status after the reader of stdout went away (``vitac episode info F | head``): 128 + SIGPIPE.
+EXIT_BROKEN_PIPE = 141
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's last flush cannot raise BrokenPipeError."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 #: name -> (module, one-line help). Modules are imported only when their command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "episode": ("vitac.runtime.cli.episode", "inspect episode files (info, show)"),
+    "episode": ("vitac.runtime.cli.episode", "inspect, finalise and list episode files (info, show, recover, list)"),
     "label": ("vitac.runtime.cli.label", "write contact and completion labels into episode files"),
     "sim": ("vitac.runtime.sim.cli", "simulator tools (collect demonstrations)"),
     "bench": ("vitac.bench_cli", "run a benchmark (contact, ik, sim, train, inference, control, api, all)"),
@@ -75,7 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     from vitac.runtime.errors import VitacError
 
     try:
-        return int(module.run(args) or 0)
+        status = int(module.run(args) or 0)
+        sys.stdout.flush()  # inside the try: a reader that left is seen here, not at exit
+        return status
+    except BrokenPipeError:  # the reader of stdout left (`| head`): stop quietly
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except VitacError as exc:  # a clear message, no traceback
         print(f"vitac {name}: error: {exc}", file=sys.stderr)
         return 1

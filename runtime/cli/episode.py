@@ -1,4 +1,4 @@
-"""``vitac episode info|show|recover``: inspect, picture and finalise episode files.
+"""``vitac episode info|show|recover|list``: inspect, picture, finalise and list episode files.
 
 - ``vitac episode info FILE [--json] [--verify]``: schema, meta, length, duration, per-camera image size,
   codec and stored bytes per frame, labels and completion range, outcome, events, sim and
@@ -7,7 +7,14 @@
 - ``vitac episode show FILE --out sheet.png [--frames N]``: a contact sheet
   (:mod:`vitac.runtime.contact_sheet`), written atomically.
 - ``vitac episode recover FILE.partial [--out FILE]``: finalise a file a crash left behind
-  (:func:`vitac.runtime.episode.recover`).
+  (:func:`vitac.runtime.episode.recover`); one that cannot be made whole is moved to
+  ``quarantine/`` (nothing deleted), said in one line, exit status 1.
+- ``vitac episode list DIR [--json]``: one line per episode from the directory's index
+  (:mod:`vitac.runtime.episode.index`); a file that fails its checksums is named with the
+  reason in one line on stderr and skipped.
+
+A file that cannot be read (truncated, a checksum fails) gives one line naming the file, the
+dataset and what failed, and exit status 1; never a traceback.
 """
 from __future__ import annotations
 
@@ -20,12 +27,13 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.episode import Episode, recover
+from vitac.runtime.episode.index import list_index
 
 __all__ = ["add_arguments", "run", "episode_summary", "verify_images", "json_safe"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Sub-commands ``info``, ``show``, ``recover``."""
+    """Sub-commands ``info``, ``show``, ``recover``, ``list``."""
     sub = parser.add_subparsers(dest="action", required=True)
     info = sub.add_parser("info", help="print a summary of an episode file")
     info.add_argument("file", type=Path, help="episode file (.hdf5)")
@@ -41,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rec = sub.add_parser("recover", help="finalise a .partial file left by a crash")
     rec.add_argument("file", type=Path, help="the .partial file")
     rec.add_argument("--out", type=Path, default=None, help="final name (default: FILE without .partial)")
+    lst = sub.add_parser("list", help="list the episodes of a directory (unreadable files named and skipped)")
+    lst.add_argument("directory", type=Path, help="episodes directory")
+    lst.add_argument("--json", action="store_true", help="one JSON document on stdout")
 
 
 def _stats(values: np.ndarray) -> dict[str, float]:
@@ -136,12 +147,40 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"  file         {s['file_bytes'] / 1e6:.2f} MB")
 
 
+def _list(directory: Path, as_json: bool) -> int:
+    """``vitac episode list``: readable episodes on stdout, each unreadable one in one line on stderr."""
+    import sys
+
+    entries = list_index(directory)
+    good = [e for e in entries if e.error is None]
+    bad = [e for e in entries if e.error is not None]
+    if as_json:
+        doc = {"directory": str(directory),
+               "episodes": [{"id": e.id, "file": str(e.path), "object": e.object, "frames": e.frames,
+                             "duration_s": e.duration_s, "outcome": e.outcome, "label": e.label} for e in good],
+               "unreadable": [{"file": str(e.path), "error": e.error} for e in bad]}
+        print(json.dumps(json_safe(doc), indent=2, allow_nan=False))
+    else:
+        for e in good:
+            outcome = (e.label or {}).get("outcome") or (e.outcome or {}).get("outcome") or "-"
+            print(f"{e.id:<40} {e.object or '-':<12} {e.frames:>6} frames {e.duration_s or 0.0:8.2f} s  {outcome}")
+        print(f"{len(good)} episode(s) in {directory}" + (f"; {len(bad)} unreadable, skipped" if bad else ""))
+    for e in bad:
+        print(f"skipped {e.path}: {e.error}", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``vitac episode ACTION``; returns the exit status."""
     if args.action == "recover":
         out = recover(args.file, args.out)
-        print(f"recovered {args.file} -> {out}")
+        with Episode.open(out) as ep:
+            note = next((e.get("message", "") for e in reversed(ep.events) if e.get("kind") == "recovered"), "")
+            dropped = f"; {note.split(', ', 1)[1]}" if ", " in note else ""
+            print(f"recovered {args.file} -> {out} ({len(ep)} frames, every checksum verified{dropped})")
         return 0
+    if args.action == "list":
+        return _list(args.directory, args.json)
     with Episode.open(args.file, allow_partial=args.partial) as ep:
         if args.action == "info":
             summary = episode_summary(ep)

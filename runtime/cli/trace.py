@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency", type=float, default=None,
                         help="simulated clock: modelled inference latency [s] (default: measured)")
     parser.add_argument("--sync", action="store_true", help="synchronous inference (comparison only)")
+    parser.add_argument("--pretrace", action="store_true",
+                        help="run the pre-trace sequence first (open, slow checked move to the start posture, "
+                             "tactile reference, close, confirm contact); the simulator starts from the ready posture")
     parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
 
 
@@ -85,6 +88,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         params = TraceParams(object_label=None if args.sim else args.object, completion_threshold=args.threshold,
                              max_duration_s=args.max_duration)
+        if args.pretrace:
+            report = controller.prepare(params)
+            print(report.format(), file=sys.stderr, flush=True)
+            if not report.ok:
+                if args.json:
+                    print(json.dumps({"pretrace": report.to_dict()}, default=float))
+                return 1
         if not args.json:
             print(f"tracing ({'sim ' + args.object if args.sim else 'robot'}) ...", file=sys.stderr, flush=True)
         summary = controller.run_episode(params, timeout=3600)

@@ -56,9 +56,11 @@ class ActionSource(abc.ABC):
             vector the loop builds for the source.
         fps: the rate the source's actions are meant for [Hz].
         chunk_size: actions per chunk (1 for a source without chunks).
+        episode_source: the episode's ``source`` (``deployment``; a leader: ``teleoperation``).
     """
 
     name: str = "source"
+    episode_source: str = "deployment"
     state_space: str
     fps: float
     chunk_size: int = 1

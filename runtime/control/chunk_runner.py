@@ -21,6 +21,15 @@ for step ``s + j``. The runner hands out, for each policy step ``t``, the action
 - ``temporal_ensembling`` (ACT): a new chunk is requested whenever none is in flight; the
   action for ``t`` is the average of every chunk's prediction for ``t`` with weights
   ``exp(-m i)``, ``i = 0`` for the oldest (ACT's convention); the paper keeps it off.
+
+The **stop completion** of step ``t`` (:attr:`StepAction.stop_completion`) is the newest
+received chunk's ``Î_t``, not the executed chunk's: the executed chunk may be a whole
+chunk old, so its ``Î_t`` extrapolates up to ``k`` steps. With ``probe_from`` set, once the
+executed chunk predicts at least that completion, an idle executor runs a *probe* on the
+newest observation (:meth:`wants_probe`) whenever the probe would land before the next
+chunk request is due, so a probe never delays a chunk; a probe only refreshes the stop
+completion. (Adopting a probe as the next chunk was tried and dropped: its observation is
+older than the request it displaces, and napkin over-tracing rose from 5 to 11 of 20.)
 """
 from __future__ import annotations
 
@@ -43,12 +52,13 @@ class Chunk:
     """A received chunk.
 
     Attributes:
-        step: policy step of its observation (``s``).
+        step: policy step its actions start at (``s``; the capture step of its images).
         actions: (k, 16) raw units.
         completion: (k,) in [0, 1].
-        frame_time: capture time of the observation's newest image [s].
+        frame_time: capture time of the observation's oldest image [s].
         latency_s: request-to-availability time [s].
         serial: running number of chunks received in this run.
+        observed_step: policy step at which the observation was read (``>= step``).
     """
 
     step: int
@@ -57,6 +67,7 @@ class Chunk:
     frame_time: float
     latency_s: float
     serial: int
+    observed_step: int = -1
 
     @property
     def k(self) -> int:
@@ -79,6 +90,14 @@ class StepAction:
         index: index of ``t`` in that chunk.
         skipped: actions of the chunk skipped at this hand-over (0 when not a hand-over).
         new_chunk: True on the step a chunk takes over.
+        stop_completion: ``Î_t`` of the newest received chunk (what the stop rule reads);
+            equals ``completion`` when the executed chunk is the newest.
+        stop_chunk_step: start step of the chunk that gave ``stop_completion``.
+        raw_joint: (16,) the source's own joint-space action (a teleoperation leader's joints
+            mapped to the follower, and grippers), recorded as ``/action_raw/joint``; None =
+            the executed joint command is recorded there.
+        extras: further per-step figures of the source, recorded under ``/predictions``
+            (a teleoperation source's haptic commands); None = none.
     """
 
     step: int
@@ -89,6 +108,10 @@ class StepAction:
     index: int
     skipped: int
     new_chunk: bool
+    stop_completion: float = float("nan")
+    stop_chunk_step: int = -1
+    raw_joint: np.ndarray | None = None
+    extras: dict | None = None
 
 
 def _check_output(out: PolicyOutput) -> tuple[np.ndarray, np.ndarray]:
@@ -109,12 +132,15 @@ class ChunkRunner:
         ensembling_coefficient: ``m`` in ``exp(-m i)``.
         latency_margin_steps: head start on top of the measured latency [steps].
         latency_prior_s: latency assumed before one is measured [s].
+        fresh_stop: the stop completion comes from the newest chunk (else the executed one).
+        probe_from: executed completion from which an idle executor probes (None = never).
     """
 
     def __init__(self, policy: Policy, executor: InferenceExecutor | None, fps: float,
                  n_action_steps: int | None = None, temporal_ensembling: bool = False,
                  ensembling_coefficient: float = 0.01, latency_margin_steps: int = 1,
-                 latency_prior_s: float | None = None):
+                 latency_prior_s: float | None = None, fresh_stop: bool = True,
+                 probe_from: float | None = None):
         if not fps > 0:
             raise ConfigError("policy_rate_hz", fps, "expected a positive rate [Hz]")
         if n_action_steps is not None and n_action_steps < 1:
@@ -125,6 +151,8 @@ class ChunkRunner:
         self.m = float(ensembling_coefficient)
         self.margin = int(latency_margin_steps)
         self._latency_prior = latency_prior_s
+        self.fresh_stop = bool(fresh_stop)
+        self.probe_from = None if (probe_from is None or executor is None) else float(probe_from)
         self.reset()
 
     def reset(self) -> None:
@@ -135,8 +163,11 @@ class ChunkRunner:
         self._serial = 0
         self._entry_step = 0                 # step at which the current chunk took over
         self._last_switch_serial = -1
+        self._freshest: Chunk | None = None  # the newest received chunk (stop completion)
+        self._last_completion = 0.0          # executed Î of the last step (probe trigger)
         self.starved_steps = 0
         self.late_handovers = 0
+        self.probes = 0
 
     # -- latency ------------------------------------------------------------------------
     @property
@@ -168,21 +199,31 @@ class ChunkRunner:
             return end
         return min(self._entry_step + self.n_action_steps, end)
 
-    def add_result(self, result: InferenceResult) -> Chunk:
-        """Take in a finished inference (its latency is measured); returns the chunk.
+    def add_result(self, result: InferenceResult, t: int | None = None) -> Chunk:
+        """Take in a finished inference (its latency is measured) at policy step ``t``; returns the chunk.
 
-        The caller checks ``result.error`` and finiteness before (the controller faults).
+        A chunk request's result waits for its hand-over; a probe's only refreshes the stop
+        completion. ``t`` is the step it is taken in at (unused by the selection; kept for
+        the caller's bookkeeping). The caller checks ``result.error`` and finiteness before
+        (the controller faults).
         """
         actions, completion = _check_output(result.output)
         self._latencies.append(max(0.0, result.latency_s))
-        chunk = Chunk(result.request.step, actions, completion, result.request.frame_time,
-                      result.latency_s, self._serial)
+        req = result.request
+        observed = req.step if req.observed_step is None else req.observed_step
+        chunk = Chunk(req.step, actions, completion, req.frame_time, result.latency_s, self._serial, observed)
         self._serial += 1
+        if self._freshest is None or chunk.step >= self._freshest.step:
+            self._freshest = chunk
         if self.temporal_ensembling or not self._chunks:
             self._chunks.append(chunk)
-        else:
+        elif req.purpose != "probe":
             self._pending = chunk
         return chunk
+
+    def _chunk_due(self, t: int) -> bool:
+        cur = self.current
+        return cur is None or t >= self._handover_step(cur) - self.lead_steps
 
     def poll(self, now: float) -> list[InferenceResult]:
         """Finished inferences available at clock time ``now`` [s] (not yet added)."""
@@ -199,13 +240,27 @@ class ChunkRunner:
             return True
         if self._pending is not None:
             return False
-        cur = self.current
-        if cur is None:
-            return True
-        return t >= self._handover_step(cur) - self.lead_steps
+        return self._chunk_due(t)
+
+    def wants_probe(self, t: int) -> bool:
+        """Async: whether to run a probe on the observation of step ``t`` (a fresher stop completion).
+
+        Only once the executed completion reached ``probe_from``, with the executor idle, no
+        chunk waiting for its hand-over, and the probe's result due (``lead_steps``) before
+        the next chunk request is: a probe never holds up a chunk.
+        """
+        if self.probe_from is None or self.temporal_ensembling or self.executor is None or self.executor.busy:
+            return False
+        if self._pending is not None or self.current is None:
+            return False
+        if self._chunk_due(t + self.lead_steps):
+            return False
+        return self._last_completion >= self.probe_from
 
     def submit(self, request: InferenceRequest) -> None:
         """Async: hand the request to the executor."""
+        if request.purpose == "probe":
+            self.probes += 1
         self.executor.submit(request)
 
     def needs_chunk(self, t: int) -> bool:
@@ -228,7 +283,7 @@ class ChunkRunner:
         The arm is at rest while the first inference runs, so its observation is still
         current when the chunk arrives; the run clock starts then.
         """
-        req = dataclasses.replace(result.request, step=0)
+        req = dataclasses.replace(result.request, step=0, observed_step=0)
         return self.add_result(dataclasses.replace(result, request=req))
 
     # -- selection ----------------------------------------------------------------------
@@ -265,8 +320,21 @@ class ChunkRunner:
                     a[off:off + 4] = canonical_quaternion(qa)
         return a, float((w * comp).sum())
 
+    def _stop_completion(self, t: int, executed: float, executed_step: int) -> tuple[float, int]:
+        """The newest chunk's ``Î_t`` and its start step (else the executed value)."""
+        fresh = self._freshest
+        if not self.fresh_stop or fresh is None or not fresh.covers(t) or fresh.step < executed_step:
+            return executed, executed_step
+        return float(fresh.completion[t - fresh.step]), fresh.step
+
     def action(self, t: int) -> StepAction | None:
         """The action for policy step ``t`` (None when starved)."""
+        sa = self._select(t)
+        if sa is not None:
+            self._last_completion = sa.completion
+        return sa
+
+    def _select(self, t: int) -> StepAction | None:
         if self.temporal_ensembling:
             self._chunks = [c for c in self._chunks if c.step + c.k > t]
             got = self._ensemble(t)
@@ -277,8 +345,9 @@ class ChunkRunner:
             newest = self._chunks[-1]
             new = newest.serial != self._last_switch_serial
             self._last_switch_serial = newest.serial
+            stop, stop_step = self._stop_completion(t, got[1], newest.step)
             return StepAction(t, got[0], got[1], None if nxt is None else nxt[0], newest, t - newest.step,
-                              max(0, t - newest.step) if new else 0, new)
+                              max(0, t - newest.step) if new else 0, new, stop, stop_step)
         skipped = self._switch(t)
         cur = self.current
         if cur is None or not cur.covers(t):
@@ -288,5 +357,6 @@ class ChunkRunner:
         nxt = cur.actions[j + 1] if j + 1 < cur.k else None
         new = cur.serial != self._last_switch_serial
         self._last_switch_serial = cur.serial
+        stop, stop_step = self._stop_completion(t, float(cur.completion[j]), cur.step)
         return StepAction(t, cur.actions[j], float(cur.completion[j]), nxt, cur, j,
-                          skipped or 0, new)
+                          skipped or 0, new, stop, stop_step)

@@ -17,6 +17,13 @@ Defaults and how they were chosen:
   stops by imitating the demonstrations' hold and the maximum duration. Per-trace override:
   ``TraceParams.completion_threshold``. The simulator tests
   (tests/runtime/control/test_control_loop.py) exercise the rule end to end.
+- ``stop_prediction = "freshest"``, ``fresh_stop_from = 0.8``, ``capture_delay_compensation``
+  on. The chunk being executed was predicted from an observation up to a chunk (1 s) old;
+  its completion for step ``t`` is a ``t - s`` step extrapolation, and a camera delay
+  adds to it unseen. The stop rule reads the newest prediction instead and the chunk is
+  placed at its pictures' capture step. Probing starts at 0.8 (the last fifth of a trace)
+  so a robot computer does not run the network flat out for the whole trace. Measured
+  in the simulator by ``vitac bench stop`` (README, "Stopping at the end").
 - ``max_duration_s = 60``: the longest simulated object (0.44 m towel hem) takes 11 s at the
   demonstrations' slowest mean speed (40 mm/s); 60 s leaves room for real objects several
   times longer and for slow, hesitant policies, and still ends a policy that has stalled
@@ -58,6 +65,7 @@ from typing import ClassVar, Literal
 from pydantic import Field, model_validator
 
 from vitac.runtime.config import ConfigModel
+from vitac.runtime.control.bringup_config import BringUpConfig
 
 __all__ = ["ControllerConfig", "TraceParams"]
 
@@ -82,6 +90,17 @@ class ControllerConfig(ConfigModel):
             measure one warm-up inference at start.
         completion_threshold: predicted completion ``Î`` that counts as done, in [0, 1].
         completion_steps: consecutive policy steps at or above the threshold to stop.
+        stop_prediction: where the completion for the stop rule comes from: ``freshest``
+            (the newest inference, whose observation is at most one inference old) or
+            ``chunk`` (the chunk being executed, up to a chunk old; the old behaviour).
+        fresh_stop_from: with ``freshest``, once the executed chunk predicts at least this
+            completion, the executor is not left idle: every free moment that ends before the
+            next chunk request runs an inference on the newest observation for the stop
+            decision (async only). 0 = probe all run long.
+        capture_delay_compensation: a chunk starts at the policy step its images were
+            captured (``t - round(frame age * fps)``, the frame age from the capture
+            timestamps), so the actions and completions whose time passed while the
+            picture travelled are skipped; False = at the step the observation was read.
         max_duration_s: longest run before a controlled stop [s].
         max_tcp_speed_mps: TCP translation speed limit [m/s] (paper IV-B: 0.4).
         max_tcp_angular_speed_radps: TCP rotation speed limit [rad/s].
@@ -130,6 +149,7 @@ class ControllerConfig(ConfigModel):
             reference frame is always stored losslessly.
         sim_inference_latency_s: in simulated-clock mode, the modelled inference latency
             [s]; None = the measured wall time of each inference.
+        bringup: the pre-trace, home and park motions (:class:`BringUpConfig`).
         servo_process: real time, async: run the 250 Hz servo loop (Ruckig and the command
             stream) in its own process (:mod:`vitac.runtime.control.servo_process`) instead
             of a thread that shares the interpreter lock with recording, encoding and
@@ -162,6 +182,9 @@ class ControllerConfig(ConfigModel):
     latency_prior_s: float | None = Field(None, ge=0.0)
     completion_threshold: float = Field(0.985, gt=0.0, le=1.0)
     completion_steps: int = Field(3, ge=1)
+    stop_prediction: Literal["freshest", "chunk"] = "freshest"
+    fresh_stop_from: float = Field(0.8, ge=0.0, le=1.0)
+    capture_delay_compensation: bool = True
     max_duration_s: float = Field(60.0, gt=0.0)
     max_tcp_speed_mps: float = Field(0.4, gt=0.0, le=1.5)
     max_tcp_angular_speed_radps: float = Field(1.5, gt=0.0, le=10.0)
@@ -194,6 +217,7 @@ class ControllerConfig(ConfigModel):
     servo_priority: int | None = Field(50, ge=1, le=99)
     servo_cpus: list[int] | None = None
     inference_cpus: list[int] | None = None
+    bringup: BringUpConfig = Field(default_factory=BringUpConfig)
 
     @model_validator(mode="after")
     def _check(self) -> "ControllerConfig":
@@ -217,8 +241,14 @@ class TraceParams(ConfigModel):
         object_label: free-form name of the object being traced (recorded in the episode).
         completion_threshold: overrides the config's threshold for this run, in [0, 1].
         max_duration_s: overrides the config's maximum duration for this run [s].
+        pretrace: run the pre-trace sequence first (open, move to the start posture, tactile
+            reference, close, confirm contact; :mod:`vitac.runtime.control.bringup`); the
+            trace starts only if every step succeeds.
+        operator: who drove a teleoperated run (recorded in the episode).
     """
 
     object_label: str | None = Field(None, max_length=200)
     completion_threshold: float | None = Field(None, gt=0.0, le=1.0)
     max_duration_s: float | None = Field(None, gt=0.0, le=3600.0)
+    pretrace: bool = False
+    operator: str | None = Field(None, max_length=100)

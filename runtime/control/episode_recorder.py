@@ -75,7 +75,12 @@ class EpisodeRecorder(RunSubscriber):
                                             float)
         contact = obs.contact
         chunk = None if sa is None else sa.chunk
+        stop = np.nan if sa is None or sa.completion is None else (
+            sa.stop_completion if np.isfinite(sa.stop_completion) else sa.completion)
+        frame_age = obs.now - min(obs.frames["top"].timestamp, obs.frames["tactile"].timestamp)
         preds = {"step": float(obs.step), "completion": np.nan if sa is None else sa.completion,
+                 "stop_completion": stop,
+                 "frame_age_ms": frame_age * 1e3,
                  "chunk_serial": np.nan if chunk is None else chunk.serial,
                  "chunk_index": np.nan if sa is None else sa.index,
                  "skipped": 0.0 if sa is None else sa.skipped,
@@ -88,10 +93,14 @@ class EpisodeRecorder(RunSubscriber):
                  "contact_uv_px": (np.array([contact.u, contact.v], float) if contact is not None
                                    else np.full(2, np.nan)),
                  "manipulability": self._manipulability.copy()}
+        if sa is not None and sa.extras:
+            preds.update(sa.extras)
         extra: dict[str, Any] = {}
         if target is not None:
             extra["action_cartesian"] = np.concatenate([target.ee_pose, target.gripper])
             extra["action_joint"] = np.concatenate([target.q, target.gripper])
+            if sa is not None and sa.raw_joint is not None:  # a leader's own joints (teleoperation)
+                extra["action_joint"] = np.asarray(sa.raw_joint, float)
         # strictly increasing timestamps, whatever the clock did
         ts = float(obs.time_s) if self._last_timestamp is None else max(float(obs.time_s),
                                                                          self._last_timestamp + 1e-6)

@@ -84,7 +84,8 @@ def build_sim_controller(object: str = "cable", model: str | Path | Policy | Non
                          episodes_dir: str | Path = "episodes", seed: int = 0, realtime: bool = True,
                          config: ControllerConfig | dict | None = None, policy: str = "onnx",
                          image_size: int | None = None, sim_config: Any = None,
-                         onnx_config: dict | None = None, tactile_size: int | None = None) -> TracingController:
+                         onnx_config: dict | None = None, tactile_size: int | None = None,
+                         sim_overrides: dict | None = None) -> TracingController:
     """A controller on the embedded simulator.
 
     Args:
@@ -100,6 +101,7 @@ def build_sim_controller(object: str = "cable", model: str | Path | Policy | Non
         tactile_size: tactile render size [px]; None = ``max(image_size, 96)`` (contact extraction
             wants >= 96 px).
         sim_config: a full SimConfig (overrides ``image_size``).
+        sim_overrides: SimConfig fields set on top of whichever SimConfig is used (validated).
         onnx_config: :class:`~vitac.runtime.policy.OnnxPolicyConfig` fields (providers, threads).
 
     Raises:
@@ -110,8 +112,13 @@ def build_sim_controller(object: str = "cable", model: str | Path | Policy | Non
     if policy not in ("onnx", "expert"):
         raise ConfigError("policy", policy, "expected 'onnx' or 'expert'")
     kin = YumiKinematics()
-    plant = SimPlant(object, seed=seed, sim_config=sim_config if sim_config is not None else _sim_config(image_size, tactile_size),
-                     kinematics=kin)
+    sim_cfg = sim_config if sim_config is not None else _sim_config(image_size, tactile_size)
+    if sim_overrides:
+        from vitac.runtime.sim.sim_config import SimConfig
+
+        base = sim_cfg if sim_cfg is not None else SimConfig()
+        sim_cfg = build_config(SimConfig, {**base.model_dump(), **sim_overrides})
+    plant = SimPlant(object, seed=seed, sim_config=sim_cfg, kinematics=kin)
     if policy == "expert":
         pol: Policy | None = build_expert_policy(plant)
     elif model is None or isinstance(model, Policy):
@@ -128,7 +135,7 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
     Keys used: ``backend`` (``sim`` | ``egm``), ``model``, ``policy`` (``onnx`` | ``expert``),
     ``episodes_dir``, ``sim`` (``object``, ``seed``, ``image_size``, ``realtime``), ``robot``
     (EGM: :class:`~vitac.runtime.robots.egm.EgmConfig` fields plus ``cameras``: name ->
-    ``{source, width, height, fps}``, ``object``, ``object_kind``), ``controller``
+    ``{source, width, height, fps, capture_latency_s}``, ``object``, ``object_kind``), ``controller``
     (:class:`ControllerConfig` fields).
 
     Raises:
@@ -171,11 +178,18 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
                              robot={"kind": "egm", "config": egm.model_dump(mode="json"), "lower": kin.lower,
                                     "upper": kin.upper, "velocity_limit": kin.velocity_limit},
                              start_timeout_s=egm.connect_timeout_s + 20.0)
-        robot = ServoRobot(servo, gripper=egm.gripper_assumed_m, feedback_timeout_s=egm.feedback_timeout_s)
+        grippers = None
+        if egm.rws_url:
+            from vitac.runtime.robots.rws_grippers import RwsGrippers
+
+            grippers = RwsGrippers(egm.rws_url, egm.rws_user, egm.rws_password, egm.rws_timeout_s)
+        robot = ServoRobot(servo, gripper=egm.gripper_assumed_m, feedback_timeout_s=egm.feedback_timeout_s,
+                           grippers=grippers)
     else:
         robot = EgmRobot(egm, kin.lower, kin.upper, velocity_limit=kin.velocity_limit)
     cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),
-                                  fps=c.get("fps")) for name, c in cams.items()}
+                                  fps=c.get("fps"), capture_latency_s=float(c.get("capture_latency_s", 0.0)))
+               for name, c in cams.items()}
     plant = HardwarePlant(robot, cameras, object_name=obj, object_kind=kind)
     model = doc.get("model")
     pol = load_policy(model) if model else None

@@ -31,12 +31,16 @@ class InferenceRequest:
     """One observation to infer on.
 
     Attributes:
-        step: policy step index at which the observation was taken.
+        step: policy step the chunk starts at: the step its images were captured at (with
+            capture-delay compensation), else the step the observation was read.
         time: controller clock time of the request [s].
-        frame_time: capture time of the newest image used [s] (for end-to-end latency).
+        frame_time: capture time of the oldest image used [s] (chunk start, end-to-end latency).
         state: (16,) policy state, raw units.
         top: preprocessed RGB uint8 (H, W, 3).
         tactile: preprocessed RGB uint8 (H, W, 3).
+        observed_step: policy step at which the observation was read (None = ``step``).
+        purpose: ``chunk`` (the next chunk to execute) or ``probe`` (a fresher completion
+            for the stop rule; it becomes the next chunk only if one is due when it lands).
     """
 
     step: int
@@ -45,6 +49,8 @@ class InferenceRequest:
     state: np.ndarray
     top: np.ndarray
     tactile: np.ndarray
+    observed_step: int | None = None
+    purpose: str = "chunk"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,6 +18,8 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
+
 from vitac.runtime.camera import Camera, Frame
 from vitac.runtime.capture import LatestFrameCapture
 from vitac.runtime.robot import Robot
@@ -49,7 +51,8 @@ class Plant(abc.ABC):
         """The loop's clock [s]."""
 
     @abc.abstractmethod
-    def begin(self, seed: int, object_label: str | None = None) -> None:
+    def begin(self, seed: int, object_label: str | None = None, staged: bool = False,
+              keep_scene: bool = False) -> None:
         """Prepare a trace (sim: lay out a fresh scene and grasp it)."""
 
     @abc.abstractmethod
@@ -65,6 +68,10 @@ class Plant(abc.ABC):
 
     def tactile_reference(self) -> Any | None:
         """An untouched-gel tactile frame for contact extraction, if the plant has one."""
+        return None
+
+    def start_posture(self) -> np.ndarray | None:
+        """The joint posture a pre-trace moves to [rad] (14,), None = the configured one."""
         return None
 
     def close(self) -> None:
@@ -94,8 +101,16 @@ class SimPlant(Plant):
         self.seed = int(seed)
         self.begin(seed)
 
-    def begin(self, seed: int, object_label: str | None = None) -> None:
-        """A fresh scene for ``seed``; ``object_label`` selects another preset when it names one."""
+    def begin(self, seed: int, object_label: str | None = None, staged: bool = False,
+              keep_scene: bool = False) -> None:
+        """A fresh scene for ``seed``; ``object_label`` selects another preset when it names one.
+
+        ``staged``: the robot in its ready posture, grippers open, the object waiting to be
+        grasped (a pre-trace follows). ``keep_scene``: continue in the current scene (the
+        pre-trace just grasped the object); nothing is reset.
+        """
+        if keep_scene and self.env is not None:
+            return
         from vitac.runtime.errors import SimError
         from vitac.runtime.sim.env import SimEnvironment
         from vitac.runtime.sim.objects import get_preset
@@ -110,8 +125,10 @@ class SimPlant(Plant):
             if self.env is None or name != self.env.preset.name:
                 self.env = SimEnvironment(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
                 self.kinematics = self.env.kinematics
+                if staged:
+                    self.env.reset(seed, staged=True)
             else:
-                self.env.reset(seed)
+                self.env.reset(seed, staged=staged)
             self.robot = self.env.robot
             self.object_name, self.object_kind = name, get_preset(name).kind
             self.seed = int(seed)
@@ -133,6 +150,9 @@ class SimPlant(Plant):
 
     def tactile_reference(self) -> Any:
         return self.env.tactile_reference()
+
+    def start_posture(self) -> np.ndarray | None:
+        return self.env.q_start.copy()
 
 
 class HardwarePlant(Plant):
@@ -162,7 +182,8 @@ class HardwarePlant(Plant):
     def now(self) -> float:
         return time.monotonic()
 
-    def begin(self, seed: int, object_label: str | None = None) -> None:
+    def begin(self, seed: int, object_label: str | None = None, staged: bool = False,
+              keep_scene: bool = False) -> None:
         """A run begins from the measured state: the robot's command reference is re-anchored there.
 
         Raises:

@@ -10,6 +10,12 @@ an inference executor and the :class:`~vitac.runtime.control.chunk_runner.ChunkR
 - **sync** (the comparison): inference runs inline whenever a chunk is needed and the
   loop waits for it with the arm held (:attr:`SourceStep.blocked_s`).
 
+A request's chunk starts at the step its images were *captured* (the oldest of the two
+frames' capture timestamps, ``t - round(age * fps)``; ``capture_delay_compensation``), and
+near the end of a trace an idle executor probes the newest observation so that the stop
+rule reads a fresh completion (``stop_prediction``, ``fresh_stop_from``; async only, a
+synchronous probe would hold the arm).
+
 Every result is checked before its chunk is used: a policy exception is a
 ``policy_error`` fault, a wrong shape or a non-finite value a ``non_finite_output`` fault,
 and inference slower than the chunk's horizon (every chunk would arrive stale) a
@@ -67,9 +73,11 @@ class PolicySource(ActionSource):
         self.chunk_size = int(policy.chunk_size)
         self.sync = executor is None
         self.preprocessing = dict(preprocessing or {})
+        fresh = config.stop_prediction == "freshest"
         self.runner = ChunkRunner(policy, executor, self.fps, config.n_action_steps, config.temporal_ensembling,
                                   config.ensembling_coefficient, config.latency_margin_steps,
-                                  config.latency_prior_s)
+                                  config.latency_prior_s, fresh_stop=fresh,
+                                  probe_from=config.fresh_stop_from if fresh else None)
         self.compute_samples: list[float] = []
         self._prime_submitted = False
 
@@ -106,10 +114,12 @@ class PolicySource(ActionSource):
         else:
             for result in self.runner.poll(observation.now):
                 compute.append(self._check(result, observation.time_s))
-                self.runner.add_result(result)
+                self.runner.add_result(result, t)
         sa = self.runner.action(t)  # hands over to a new chunk first, so a request below plans from it
         if not self.sync and self.runner.wants_request(t):
             self.runner.submit(self._request(observation))
+        elif not self.sync and self.runner.wants_probe(t):
+            self.runner.submit(self._request(observation, purpose="probe"))
         if sa is None:
             horizon = self.chunk_size / self.fps
             latency = self.runner.latency_estimate_s
@@ -133,22 +143,31 @@ class PolicySource(ActionSource):
     def timing(self) -> dict[str, Any]:
         out: dict[str, Any] = {"starved_steps": self.runner.starved_steps,
                                "late_handovers": self.runner.late_handovers,
+                               "stop_probes": self.runner.probes,
                                "latency_estimate_ms": self.runner.latency_estimate_s * 1e3}
         if self.compute_samples:
             out["inference_ms_median"] = float(np.median(self.compute_samples) * 1e3)
         return out
 
     # ------------------------------------------------------------------ helpers
-    def _request(self, observation: Observation) -> InferenceRequest:
+    def _request(self, observation: Observation, purpose: str = "chunk") -> InferenceRequest:
         frames, images = observation.frames, {}
         for name in ("top", "tactile"):
             pre = self.preprocessing.get(name)
             image = frames[name].image
             images[name] = pre.apply(image) if pre is not None else image
-        frame_time = max(frames["top"].timestamp, frames["tactile"].timestamp)
-        return InferenceRequest(step=observation.step, time=observation.now, frame_time=frame_time,
-                                state=observation.state_vector.astype(np.float32), top=images["top"],
-                                tactile=images["tactile"])
+        frame_time = min(frames["top"].timestamp, frames["tactile"].timestamp)
+        return InferenceRequest(step=self._chunk_start(observation, frame_time), time=observation.now,
+                                frame_time=frame_time, state=observation.state_vector.astype(np.float32),
+                                top=images["top"], tactile=images["tactile"], observed_step=observation.step,
+                                purpose=purpose)
+
+    def _chunk_start(self, observation: Observation, frame_time: float) -> int:
+        """The step the chunk starts at: the capture step of the oldest frame (compensated), else now's."""
+        if not self.config.capture_delay_compensation:
+            return observation.step
+        age_steps = int(round(max(0.0, observation.now - frame_time) * self.fps))
+        return max(0, observation.step - age_steps)
 
     def _blocked_s(self, result: InferenceResult) -> float:
         """How long the loop waits for an inline inference: the modelled latency, else the measured one [s]."""

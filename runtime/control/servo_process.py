@@ -290,20 +290,25 @@ class ServoRobot(Robot):
     """The robot as the parent sees it when the servo process owns the link.
 
     ``read_state`` is the newest feedback the child put in the ring; commands are the
-    child's (``command_joints`` refuses, so nothing can bypass the stream).
+    child's (``command_joints`` refuses, so nothing can bypass the stream). Grippers go
+    over RWS from this process when ``grippers`` is given (outside a trace: traces hold
+    the grasp with the servo process).
 
     Args:
         servo: a :class:`ServoProcess` started with a robot.
         gripper: openings (left, right) reported [m] (EGM has no gripper feedback).
         feedback_timeout_s: feedback older than this, or no row for this long, is a lost link [s].
+        grippers: an :class:`~vitac.runtime.robots.rws_grippers.RwsGrippers` (None = no gripper control).
     """
 
     servo_period = 0.004
 
-    def __init__(self, servo: ServoProcess, gripper=(0.0, 0.0), feedback_timeout_s: float = 0.05):
+    def __init__(self, servo: ServoProcess, gripper=(0.0, 0.0), feedback_timeout_s: float = 0.05,
+                 grippers=None):
         if not servo.owns_robot:
             raise ControllerError("ServoRobot needs a servo process that owns the robot link")
         self.servo, self.servo_period = servo, servo.period
+        self.grippers = grippers
         self.gripper = np.asarray(gripper, dtype=float)
         self.feedback_timeout_s = float(feedback_timeout_s)
 
@@ -324,8 +329,11 @@ class ServoRobot(Robot):
         raise ControllerError("the servo process commands this robot; stream through ServoProcess.set_target")
 
     def command_grippers(self, openings):
-        raise ControllerError("gripper commands are not available with the servo process (gripper_mode must be "
-                              "'hold')")
+        if self.grippers is None:
+            raise ControllerError("gripper commands are not available with the servo process without RWS "
+                                  "(set robot.rws_url)")
+        self.gripper = self.grippers.command(openings)
+        return self.gripper.copy()
 
     def reanchor(self) -> None:
         """Check there is fresh feedback to start from; the child re-anchors on the run's reset/resume.
@@ -343,4 +351,6 @@ class ServoRobot(Robot):
         """The child connected before it reported ready."""
 
     def close(self) -> None:
+        if self.grippers is not None:
+            self.grippers.close()
         self.servo.close()

@@ -25,6 +25,7 @@ class ControllerState(str, enum.Enum):
     """Where the controller is."""
 
     IDLE = "idle"
+    MOVING = "moving"  # a bring-up motion (pre-trace, home, park)
     RUNNING = "running"
     STOPPING = "stopping"
     COMPLETED = "completed"
@@ -47,6 +48,7 @@ class FaultKind(str, enum.Enum):
     LINK_LOST = "link_lost"
     LOW_MANIPULABILITY = "low_manipulability"
     POLICY_ERROR = "policy_error"
+    LEADER = "leader"  # the teleoperation leader failed, or never agreed with the follower
     INTERNAL = "internal"
 
 

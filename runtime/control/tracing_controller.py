@@ -48,6 +48,7 @@ from vitac.runtime.control.states import ControllerState, ControllerStatus, Faul
 from vitac.runtime.control.step_record import RunPhase, RunSummary
 from vitac.runtime.control.subscribers import EventStream, RunSubscriber
 from vitac.runtime.control.tracing_run import TracingRun
+from vitac.runtime.episode.files import check_episodes_dir
 from vitac.runtime.errors import ConfigError, ControllerError
 from vitac.runtime.policy_base import Policy
 
@@ -88,7 +89,7 @@ class TracingController:
         self.plant, self.policy, self.kin = plant, policy, kinematics
         self.realtime = bool(realtime)
         self.episodes_dir = Path(episodes_dir)
-        self.episodes_dir.mkdir(parents=True, exist_ok=True)
+        check_episodes_dir(self.episodes_dir)  # created; a file in the way is a ConfigError naming it
         self.seed = int(seed)
         self._runs_started = 0
         if extractor is None:
@@ -118,6 +119,10 @@ class TracingController:
             raise ConfigError("controller.gripper_mode", self.config.gripper_mode,
                               "'hold' when the servo process owns the robot link (no RWS calls in the servo loop)")
         self._closed = False
+        self._scene_prepared = False
+        self._move_abort = False
+        self._collision = None
+        self.last_bringup = None
 
     # ------------------------------------------------------------------ helpers
     def _set_reference(self) -> None:
@@ -205,15 +210,29 @@ class TracingController:
                 raise StartRefused("the controller is closed", self._state)
             if self._state in (ControllerState.RUNNING, ControllerState.STOPPING):
                 raise StartRefused("a trace is already running", self._state)
+            if self._state == ControllerState.MOVING:
+                raise StartRefused("a bring-up motion is running", self._state)
             if self._state == ControllerState.FAULT:
                 f = self._fault
                 raise StartRefused(f"a fault is latched ({f.kind.value}: {f.message}); call reset_fault() first",
                                    self._state)
             if source is None and self.policy is None:
                 raise StartRefused("no model loaded", self._state)
+        if params.pretrace:
+            report = self.prepare(params)
+            if not report.ok:
+                bad = report.steps[-1]
+                raise StartRefused(f"pre-trace failed at {bad.name}: {bad.detail}", self._state)
+        with self._lock:
+            if self._state in (ControllerState.RUNNING, ControllerState.STOPPING, ControllerState.MOVING):
+                raise StartRefused(f"the controller is {self._state.value}", self._state)
             seed = self.seed + self._runs_started
+            keep, self._scene_prepared = self._scene_prepared, False
             try:
-                self.plant.begin(seed, params.object_label)  # hardware: re-anchors at the measured state
+                if keep:  # the pre-trace just grasped in this scene
+                    self.plant.begin(seed, params.object_label, keep_scene=True)
+                else:  # hardware: re-anchors at the measured state
+                    self.plant.begin(seed, params.object_label)
             except StartRefused:
                 raise
             except ControllerError as exc:  # no fresh measurement: nothing may move
@@ -255,7 +274,10 @@ class TracingController:
 
         extra: dict[str, Any] = {"controller": self.config.model_dump(mode="json"),
                                  "params": params.model_dump(mode="json"), "episode_id": episode_id,
-                                 "source": "deployment", "action_source": source.name}
+                                 "source": getattr(source, "episode_source", "deployment"),
+                                 "action_source": source.name}
+        if params.operator:
+            extra["operator"] = params.operator
         meta_model = self.model_metadata()
         if meta_model is not None and isinstance(source, PolicySource):
             extra["model"] = {k: meta_model.get(k) for k in ("schema", "fingerprint", "code_version", "chunk_size")
@@ -266,15 +288,100 @@ class TracingController:
                 extra["sim"] = env.describe()
         meta = EpisodeMeta(fps=self._policy_rate_hz(source.fps), sim=self.plant.sim,
                            object=label, object_kind=self.plant.object_kind, robot="yumi",
-                           state_space=source.state_space, notes=f"vitac trace seed={seed}", extra=extra)
+                           state_space=source.state_space, notes=f"vitac {extra['source']} seed={seed}", extra=extra)
         tactile = ({"codec": "jpeg", "jpeg_quality": 95} if self.config.record_tactile_codec == "jpeg"
                    else {"codec": "png"})
         return EpisodeWriter(self.episodes_dir / f"{episode_id}.hdf5", meta, flush_every=30, tactile=tactile,
                              encode_workers=1 if self.realtime else 0)
 
-    def stop(self) -> None:
-        """Controlled stop of the running trace (decelerate to rest, grasp held); idempotent."""
+    # ------------------------------------------------------------------ bring-up
+    def _bringup(self, servo):
+        from vitac.runtime.control.bringup import BringUp
+        from vitac.runtime.control.joint_move import MoveLimits
+        from vitac.runtime.kinematics.collision import CollisionModel
+
+        cfg, b = self.config, self.config.bringup
+        if self._collision is None and cfg.collision_margin_m is not None:
+            self._collision = CollisionModel(self.kin, table_z_m=cfg.table_z_m)
+        margin = cfg.joint_limit_margin_rad
+        limits = MoveLimits(self.kin.velocity_limit * b.move_speed_fraction,
+                            cfg.max_joint_acceleration_radps2 * b.move_speed_fraction,
+                            cfg.max_joint_jerk_radps3 * b.move_speed_fraction, self.kin.lower + margin,
+                            self.kin.upper - margin, b.move_max_tcp_speed_mps, cfg.collision_margin_m,
+                            cfg.servo_period_s)
+        return BringUp(self.plant, self.kin, limits, b, self._collision, self.extractor, self.realtime, servo,
+                       should_abort=lambda: self._move_abort)
+
+    def _motion(self, what: str, body):
+        """Run a bring-up motion with the state MOVING (refused while a trace runs or a fault is latched)."""
         with self._lock:
+            if self._closed:
+                raise StartRefused("the controller is closed", self._state)
+            if self._state in (ControllerState.RUNNING, ControllerState.STOPPING, ControllerState.MOVING):
+                raise StartRefused(f"cannot {what}: the controller is {self._state.value}", self._state)
+            if self._state == ControllerState.FAULT:
+                raise StartRefused(f"cannot {what}: a fault is latched ({self._fault.kind.value}); reset it first",
+                                   self._state)
+            self._move_abort, previous = False, self._state
+            self._state = ControllerState.MOVING
+        self.bus.publish("state", state=ControllerState.MOVING.value, reason=what)
+        try:
+            servo = self._servo_for_run()
+            report = body(self._bringup(servo if servo is not None and servo.owns_robot else None))
+        finally:
+            with self._lock:
+                self._state = previous if previous != ControllerState.MOVING else ControllerState.IDLE
+        self.last_bringup = report
+        self.bus.publish("bringup", **report.to_dict())
+        self.bus.publish("state", state=self._state.value, reason=f"{what} {'done' if report.ok else 'failed'}")
+        return report
+
+    def move(self, target: str):
+        """Move both arms to ``home``, ``park`` or ``start`` (slow, checked; blocking).
+
+        Returns:
+            A :class:`~vitac.runtime.control.bringup.BringUpReport`.
+
+        Raises:
+            StartRefused: a trace or another motion is running, or a fault is latched.
+        """
+        def body(bringup):
+            try:
+                self.plant.robot.reanchor()
+            except ControllerError as exc:
+                from vitac.runtime.control.bringup import BringUpReport, BringUpStep
+
+                return BringUpReport(target, [BringUpStep("move", False, f"no fresh robot feedback: {exc}")])
+            return bringup.go(target)
+
+        return self._motion(f"move to {target}", body)
+
+    def prepare(self, params: TraceParams | None = None):
+        """The pre-trace sequence (open, move to start, reference, close, contact); blocking.
+
+        In the simulator the scene is laid out staged (robot at the ready posture, grippers
+        open, the object waiting); a following :meth:`start` traces that scene.
+
+        Returns:
+            A :class:`~vitac.runtime.control.bringup.BringUpReport`.
+        """
+        params = params if params is not None else TraceParams()
+
+        def body(bringup):
+            self.plant.begin(self.seed + self._runs_started, params.object_label, staged=True)
+            report = bringup.pretrace()
+            self._scene_prepared = report.ok
+            return report
+
+        return self._motion("pre-trace", body)
+
+    def stop(self) -> None:
+        """Controlled stop of the running trace (decelerate to rest, grasp held), or brake a
+        bring-up motion; idempotent."""
+        with self._lock:
+            if self._state == ControllerState.MOVING:
+                self._move_abort = True
+                return
             run = self._run
             if run is None or self._state not in (ControllerState.RUNNING, ControllerState.STOPPING):
                 return

@@ -281,7 +281,7 @@ class TracingRun:
             state_vec = cartesian_vector(self.kin.ee_pose(state.joint_positions), state.gripper)
         truth = self.plant.truth() if (contact and self.plant.sim) else None
         obs = Observation(t, now, time_s, state, frames, state_vec, found, truth)
-        frame_age = max(0.0, now - max(frames["top"].timestamp, frames["tactile"].timestamp))
+        frame_age = max(0.0, now - min(frames["top"].timestamp, frames["tactile"].timestamp))
         self.latency.note_frame(t, time.perf_counter() - frame_age)
         self._unrecorded = StepRecord(obs)
         return obs
@@ -312,10 +312,13 @@ class TracingRun:
             return True
         self._unrecorded = StepRecord(obs, sa)
         if sa.new_chunk and sa.step > 0 and sa.chunk is not None:
-            self.latency.arm(sa.chunk.step, sa.chunk.frame_time, self.streamer.serial if self.remote else -1)
-        if sa.completion is not None and self.completion_rule.update(sa.completion):
-            self.event("completion", f"predicted completion {sa.completion:.3f} >= {self.threshold:g} for "
-                       f"{self.completion_rule.steps} steps", value=sa.completion, step=obs.step)
+            observed = sa.chunk.observed_step if sa.chunk.observed_step >= 0 else sa.chunk.step
+            self.latency.arm(observed, sa.chunk.frame_time, self.streamer.serial if self.remote else -1)
+        stop_completion = sa.stop_completion if math.isfinite(sa.stop_completion) else sa.completion
+        if stop_completion is not None and self.completion_rule.update(stop_completion):
+            self.event("completion", f"predicted completion {stop_completion:.3f} >= {self.threshold:g} for "
+                       f"{self.completion_rule.steps} steps", value=stop_completion, step=obs.step,
+                       chunk_step=sa.stop_chunk_step)
             self._publish(StepRecord(obs, sa, completion_stop=True))
             self.request_stop("completion", ControllerState.COMPLETED, "trace complete")
             return False

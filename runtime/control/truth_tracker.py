@@ -47,5 +47,6 @@ class SimTruthTracker(RunSubscriber):
                                    collision=truth.collision is not None, lost_at_arc_m=self.lost_at_arc_m)
         ratio = completion_ratio(float(truth.arc_length_m), float(truth.length_m), self.lost_at_arc_m)
         return {"outcome": outcome.value, "completion_ratio": float(ratio),
+                "end_error_m": float(truth.arc_length_m) - float(truth.length_m),
                 "success_time_s": time_s if outcome == Outcome.SUCCESS else None,
                 "labelled": True, "source": "sim ground truth", "sim_event": truth.event}

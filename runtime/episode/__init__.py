@@ -6,8 +6,11 @@
 - :mod:`~vitac.runtime.episode.writer`: :class:`EpisodeWriter`, crash-safe recording;
 - :mod:`~vitac.runtime.episode.reader`: :class:`Episode`, the reader;
 - :mod:`~vitac.runtime.episode.maintenance`: atomic in-place updates, :func:`write_labels`,
-  :func:`list_episodes`, :func:`recover`;
-- :mod:`~vitac.runtime.episode.files`: HDF5 and filesystem helpers of the above.
+  :func:`list_episodes`, :func:`recover` (quarantines what cannot be made whole), ``verify_episode``;
+- :mod:`~vitac.runtime.episode.integrity`: the checksums every writer writes and every read checks;
+- :mod:`~vitac.runtime.episode.index`: the directory index the episode list is served from;
+- :mod:`~vitac.runtime.episode.files`: HDF5 and filesystem helpers of the above (the episodes
+  directory check, the quarantine).
 
 The labels are computed by :mod:`vitac.runtime.labeller`; a person's outcome verdict is
 stored by :mod:`vitac.runtime.evaluation.outcome_label`. Modules of this package import each

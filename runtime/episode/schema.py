@@ -30,6 +30,11 @@ tooling reads ``/observations/qpos`` and ``/action`` as ``(T, 16)`` float64 arra
 - ``/calibration/tactile_reference`` (optional): RGB uint8 ``(H, W, 3)`` frame of the untouched
   gel, the reference for contact extraction
   (:meth:`~vitac.runtime.episode.writer.EpisodeWriter.set_tactile_reference`).
+- checksums (:mod:`vitac.runtime.episode.integrity`; absent from files written before them,
+  which still read): Fletcher-32 on every numeric dataset; ``/checksums/images/<camera>``
+  ``(T,)`` uint32, the CRC32 of each coded image; ``/checksums/events`` ``(E,)`` uint32, of
+  each event; root attribute ``checksums_attrs``, the CRC32 of every attribute (JSON
+  ``{object path: {attribute: crc}}``).
 
 The outcome a person gives a recorded trial (root attribute ``outcome_label``) is written by
 :mod:`vitac.runtime.evaluation.outcome_label`.

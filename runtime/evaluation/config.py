@@ -75,6 +75,7 @@ class EvalConfig(ConfigModel):
         trial_timeout_s: wall-clock limit of one trial [s]; past it the evaluation fails.
         episodes_dir: record every trial as an episode file there (None = no files).
         controller: further :class:`~vitac.runtime.control.config.ControllerConfig` overrides.
+        sim: :class:`~vitac.runtime.sim.sim_config.SimConfig` overrides (e.g. camera delays).
     """
 
     objects: tuple[str, ...] = ("shoelace", "cable", "towel", "cloth")
@@ -90,6 +91,7 @@ class EvalConfig(ConfigModel):
     trial_timeout_s: float = Field(900.0, gt=0.0)
     episodes_dir: Path | None = None
     controller: dict[str, Any] = Field(default_factory=dict)
+    sim: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("objects", mode="before")
     @classmethod

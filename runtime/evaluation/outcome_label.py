@@ -14,8 +14,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import h5py
-
 from vitac.runtime.episode.maintenance import update_episode
 from vitac.runtime.episode.reader import Episode
 from vitac.runtime.errors import EpisodeError, InputError
@@ -53,9 +51,8 @@ def read_outcome_label(path: str | Path) -> dict[str, Any] | None:
         EpisodeError: the file is not a readable episode file, or the label is malformed.
     """
     path = Path(path)
-    Episode.open(path).close()
-    with h5py.File(path, "r") as f:
-        raw = f.attrs.get(LABEL_ATTR)
+    with Episode.open(path) as ep:  # one open: every checksum checked, the attribute read from it
+        raw = ep.root_attrs.get(LABEL_ATTR)
     if raw is None:
         return None
     try:

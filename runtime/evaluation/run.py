@@ -75,8 +75,9 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
 
     Returns:
         ``TrialResult.to_dict()`` plus ``index``, ``steps``, ``stop_reason``, ``state``,
-        ``sim_event`` (the simulator's last event: a collision, a drop...) and ``episode``
-        (the file, when recording).
+        ``sim_event`` (the simulator's last event: a collision, a drop...), ``end_error_m``
+        (final contact arc length minus the object's length [m]: where the trace stopped
+        relative to the end) and ``episode`` (the file, when recording).
 
     Raises:
         ModelError: the model cannot be loaded. ControllerError: the controller refused to
@@ -101,7 +102,7 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
     episodes_dir = Path(scratch.name) if scratch is not None else _scratch_dir(config.episodes_dir)
     controller = build_sim_controller(object_name, model=policy, episodes_dir=episodes_dir, seed=seed,
                                       realtime=False, config=overrides, policy=config.policy,
-                                      image_size=image_size)
+                                      image_size=image_size, sim_overrides=config.sim or None)
     try:
         params = TraceParams(max_duration_s=config.max_duration_s)
         try:
@@ -133,6 +134,7 @@ def run_trial(object_name: str, seed: int, config: EvalConfig, index: int = 0) -
                         duration_s=float(out.get("duration_s", summary.duration_s)), reason=reason)
     return {**trial.to_dict(), "index": int(index), "steps": int(summary.steps), "stop_reason": summary.stop_reason,
             "state": summary.state.value, "sim_event": sim_event,
+            "end_error_m": None if out.get("end_error_m") is None else float(out["end_error_m"]),
             "episode": str(episode) if episode is not None else None}
 
 

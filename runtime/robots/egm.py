@@ -42,6 +42,7 @@ from vitac.runtime.errors import ControllerError, InputError, describe_array
 from vitac.runtime.robot import Robot, RobotState
 from vitac.runtime.robots.egm_config import EgmConfig
 from vitac.runtime.robots.egm_joints import EGM_JOINT_ORDER, egm_to_joints, joints_to_egm
+from vitac.runtime.robots.rws_grippers import RwsGrippers
 from vitac.runtime.spaces import ARMS
 
 __all__ = ["EgmConfig", "EgmRobot", "LinkError", "egm_to_joints", "joints_to_egm", "EGM_JOINT_ORDER"]
@@ -49,19 +50,6 @@ __all__ = ["EgmConfig", "EgmRobot", "LinkError", "egm_to_joints", "joints_to_egm
 
 class LinkError(ControllerError):
     """The EGM link to the robot controller is down or never came up."""
-
-
-def _timeout_session(timeout_s: float):
-    """A ``requests.Session`` whose every request (the Digest retry too) times out after ``timeout_s`` [s]."""
-    import requests
-
-    class _TimeoutSession(requests.Session):
-        def request(self, method, url, **kwargs):
-            if kwargs.get("timeout") is None:
-                kwargs["timeout"] = timeout_s
-            return super().request(method, url, **kwargs)
-
-    return _TimeoutSession()
 
 
 def _bound_egm(host: str, port: int):
@@ -166,12 +154,9 @@ class EgmRobot(Robot):
                         f"(is EGMRunJoint running and the UdpUc device pointing at this computer?)")
 
     def _connect_rws(self) -> None:
-        from abb_robot_client.rws import RWS
-
-        rws = RWS(self.config.rws_url, self.config.rws_user, self.config.rws_password)
-        rws._session.close()
-        rws._session = _timeout_session(self.config.rws_timeout_s)  # the library sets no timeout
-        self._rws = rws
+        c = self.config
+        self._rws = RwsGrippers(c.rws_url, c.rws_user, c.rws_password, c.rws_timeout_s)
+        self._rws.connect()
 
     def _receive(self, timeout: float = 0.0) -> None:
         with self._rx_lock:  # two drainers would interleave packets (an older one stored last)
@@ -322,15 +307,7 @@ class EgmRobot(Robot):
             raise InputError("openings", "finite (2,) [m]", describe_array(g))
         if self._rws is None:
             return self._gripper.copy()
-        g = np.clip(g, 0.0, 0.025)
-        for i, task in enumerate(("T_ROB_L", "T_ROB_R")):
-            try:
-                self._rws.set_rapid_variable_num("gripper_target", float(g[i]) * 1e3, task)  # [mm] in RAPID
-            except Exception as exc:  # the library's errors are not VitacErrors: the controller would not trip
-                late = f" (no answer within rws_timeout_s {self.config.rws_timeout_s} s)" if "timed out" in str(
-                    exc).lower() else ""
-                raise ControllerError(f"RWS gripper command: setting {task}/gripper_target at "
-                                      f"{self.config.rws_url} failed{late}: {exc}") from exc
+        g = self._rws.command(g)
         self._gripper = g.copy()
         return g
 
@@ -340,8 +317,5 @@ class EgmRobot(Robot):
                 egm.close()
             self._egm = {}
         if self._rws is not None:
-            try:
-                self._rws._session.close()
-            except Exception:
-                pass
+            self._rws.close()
             self._rws = None

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.errors import InputError
-from vitac.runtime.robots.egm import EgmConfig, _bound_egm, _timeout_session, egm_to_joints
+from vitac.runtime.robots.egm import EgmConfig, _bound_egm, egm_to_joints
+from vitac.runtime.robots.rws_grippers import timeout_session
 from vitac.runtime.spaces import ARM_JOINT_NAMES, ARMS
 
 __all__ = ["CheckLine", "check_egm", "check_rws", "run_checks", "GRIPPER_TASKS", "GRIPPER_VARIABLE",
@@ -236,7 +237,7 @@ def check_rws(config: EgmConfig) -> list[CheckLine]:
         return [CheckLine("rws", "fail", f"abb_robot_client is not installed: {exc}")]
     rws = RWS(url, config.rws_user, config.rws_password)
     rws._session.close()
-    rws._session = _timeout_session(config.rws_timeout_s)  # as EgmRobot: the library sets no timeout
+    rws._session = timeout_session(config.rws_timeout_s)  # as EgmRobot: the library sets no timeout
     lines: list[CheckLine] = []
     reachable = False
     try:

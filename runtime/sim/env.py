@@ -31,6 +31,8 @@ __all__ = ["SimEnvironment", "SLIDING_ARM", "HOLDING_ARM"]
 
 #: the arm that slides along the object (carries the tactile sensor) and the one holding p_0.
 SLIDING_ARM, HOLDING_ARM = "right", "left"
+#: gripper opening of a staged scene (before the pre-trace grasps) [m]
+STAGED_OPENING_M = 0.02
 
 
 class SimEnvironment:
@@ -64,15 +66,22 @@ class SimEnvironment:
         kin = self.kinematics
         self.robot = SimRobot(kin.lower, kin.upper, kin.velocity_limit, kin.ready_posture(),
                               gripper0=np.zeros(2), config=self.config.robot)
+        cfg = self.config
         self.cameras: dict[str, SimCamera] = {
-            "top": SimCamera("top", self.world.render_top, lambda: self.world.time_s),
-            "tactile": SimCamera("tactile", self.world.render_tactile, lambda: self.world.time_s),
+            "top": SimCamera("top", self.world.render_top, lambda: self.world.time_s,
+                             delay_s=cfg.top_camera_delay_s, stamp=cfg.camera_stamp),
+            "tactile": SimCamera("tactile", self.world.render_tactile, lambda: self.world.time_s,
+                                 delay_s=cfg.tactile_camera_delay_s, stamp=cfg.camera_stamp),
         }
         self.reset(seed)
 
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int) -> None:
+    def reset(self, seed: int, staged: bool = False) -> None:
         """New episode: new layout from ``seed``, robot at rest at the start grasp, t = 0.
+
+        ``staged``: the robot at rest in its ready posture instead, grippers open
+        (:data:`STAGED_OPENING_M`), the object lying ready to be grasped at the start poses
+        (a pre-trace moves there, closes and confirms contact).
 
         Raises:
             SimError: IK cannot reach a start pose.
@@ -92,6 +101,12 @@ class SimEnvironment:
         self.robot.command_grippers(np.zeros(2))  # squeeze: the fingers stop on the object
         self.robot.set_gripper_obstruction(grip)
         self.world.sync(kin.forward(self.q_start), grip)
+        if staged:
+            q_home, opening = kin.ready_posture(), np.full(2, STAGED_OPENING_M)
+            self.robot.reset(q_home, opening, time_s=0.0)
+            self.robot.command_grippers(opening)
+            self.robot.set_gripper_obstruction(np.zeros(2))
+            self.world.stage(kin.forward(q_home), opening)
         for cam in self.cameras.values():
             cam.reset()
 
@@ -104,7 +119,10 @@ class SimEnvironment:
         self.world.step(self.robot.servo_period, self.kinematics.forward(state.joint_positions), state.gripper)
         truth_holding = self.world.holding
         thickness = self.preset.thickness_m
-        self.robot.set_gripper_obstruction(np.array([thickness, thickness if truth_holding else 0.0]))
+        if self.world.staged:  # fingers close on the object only where it lies
+            self.robot.set_gripper_obstruction(np.zeros(2))
+        else:
+            self.robot.set_gripper_obstruction(np.array([thickness, thickness if truth_holding else 0.0]))
 
     def step_for(self, duration_s: float) -> None:
         """Step the servo loop for ``duration_s`` [s] (rounded to whole servo periods) with the current commands."""

@@ -9,6 +9,7 @@ end at ``p_0``; the right gripper starts pinching the object ``start_arc_length_
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -85,6 +86,8 @@ class SimConfig(ConfigModel):
         fingertip_length_m: distance from the TCP to the fingertips along the gripper's z
             axis [m]; fingertips below ``table_margin_m`` are a table collision.
         table_margin_m: height above the table under which the fingertips collide [m].
+        grasp_tolerance_m: a staged object (pre-trace) is grasped when both grippers close
+            within this distance of their start poses [m].
 
     Sensors:
         pad: the tactile sensing region (its image size is the tactile render size).
@@ -99,6 +102,11 @@ class SimConfig(ConfigModel):
         marker_radius_m: marker dot radius [m].
         noise_bank_size: number of pre-drawn noise frames per camera (a seeded one is picked
             per frame, so noise costs no random draws per pixel at run time) [-].
+        top_camera_delay_s: exposure-to-arrival delay of the top camera [s] (0: the picture
+            of now; a USB camera is typically 0.05-0.15 s).
+        tactile_camera_delay_s: the same for the tactile camera [s].
+        camera_stamp: ``capture`` (frames carry their exposure time, as a camera whose
+            latency is known) or ``arrival`` (stamped when read: the latency is hidden).
 
     Robot:
         robot: servo loop settings (:class:`SimRobotConfig`).
@@ -127,6 +135,7 @@ class SimConfig(ConfigModel):
     gripper_distance_min_m: float = Field(0.045, ge=0, le=0.3)
     fingertip_length_m: float = Field(0.015, ge=0, le=0.1)
     table_margin_m: float = Field(0.0, ge=-0.05, le=0.1)
+    grasp_tolerance_m: float = Field(0.003, gt=0.0, le=0.02)
 
     pad: TactilePad = Field(default_factory=TactilePad)
     top_size_px: tuple[int, int] = (480, 480)
@@ -139,6 +148,9 @@ class SimConfig(ConfigModel):
     marker_spacing_m: float = Field(0.002, gt=0.0002, le=0.01)
     marker_radius_m: float = Field(0.00022, gt=0, le=0.002)
     noise_bank_size: int = Field(8, ge=1, le=64)
+    top_camera_delay_s: float = Field(0.0, ge=0.0, le=1.0)
+    tactile_camera_delay_s: float = Field(0.0, ge=0.0, le=1.0)
+    camera_stamp: Literal["capture", "arrival"] = "capture"
 
     robot: SimRobotConfig = Field(default_factory=SimRobotConfig)
 

@@ -88,6 +88,7 @@ class TracingWorld:
         self._s_centre = float(self.config.start_arc_length_m)
         self._drift = 0.0
         self._holding, self._dropped, self._over_traced = True, False, False
+        self._staged = False
         self._collision: str | None = None
         self._event = ""
         self._taut = True
@@ -139,6 +140,34 @@ class TracingWorld:
         return self._p0.copy()
 
     # ------------------------------------------------------------------ stepping
+    def stage(self, transform_tcp_to_world: dict[str, np.ndarray], gripper_openings: np.ndarray) -> None:
+        """The object lies ready, not yet grasped (a pre-trace starts from here).
+
+        The grippers are placed (no contact, no band); the grasp happens in :meth:`step` when
+        both grippers have closed on the object (openings within its thickness plus
+        ``grip_clearance_m``) with both TCPs within ``grasp_tolerance_m`` of their start poses.
+        """
+        self._staged, self._holding = True, False
+        self._tcp = {arm: np.asarray(transform_tcp_to_world[arm], dtype=float).copy() for arm in ARMS}
+        self._openings = np.asarray(gripper_openings, dtype=float).copy()
+        self._band, self._truth = None, None
+        self._event = "waiting for the grasp"
+
+    @property
+    def staged(self) -> bool:
+        """The object lies ready and has not been grasped yet."""
+        return self._staged
+
+    def _try_grasp(self) -> None:
+        cfg, pr = self.config, self.preset
+        closed = bool(np.all(self._openings <= pr.thickness_m + cfg.grip_clearance_m))
+        starts = self.start_tcp_poses()
+        near = all(float(np.linalg.norm(self._tcp[arm][:3, 3] - starts[arm][:3, 3])) <= cfg.grasp_tolerance_m
+                   for arm in ARMS)
+        if closed and near:
+            self._staged, self._holding, self._event = False, True, ""
+            self.sync(self._tcp, self._openings)
+
     def step(self, dt: float, transform_tcp_to_world: dict[str, np.ndarray], gripper_openings: np.ndarray) -> None:
         """Advance the mechanics by ``dt`` [s] to the given TCP poses and gripper openings [m].
 
@@ -164,6 +193,9 @@ class TracingWorld:
         self._tcp, self._openings = tcp, g.copy()
         self._truth = None
         self._check_collisions()
+        if self._staged and self._collision is None:
+            self._try_grasp()
+            return
         if self._collision is not None or not self._holding:
             return
         self._p0 = tcp["left"][:3, 3].copy()

@@ -1,49 +1,59 @@
 """``GET /v1/stream/top.mjpg`` and ``/tactile.mjpg``: live MJPEG views (token required).
 
 The tactile view has the extracted contact point drawn (the controller's
-``latest_views()``). ``<img>`` tags cannot send headers, so the token may also be given
-as ``?token=``.
+``latest_views()``). ``<img>`` tags cannot send headers, so on these GET streams the
+token may also be given as ``?token=`` (nowhere else). Frames come from the shared
+:class:`~vitac.server.view_hub.ViewHub` (one encode per view per frame, in its own
+thread); open views are capped per client address (429) and in total (503).
 """
 from __future__ import annotations
 
-import asyncio
-
-import cv2
-import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import StreamingResponse
 
-from vitac.server.deps import get_controller, require_token
+from vitac.server.client_slots import SlotStreamingResponse, once, peer_of
+from vitac.server.deps import get_controller, require_stream_token
 from vitac.server.schemas import error_responses
+from vitac.server.view_hub import encode_jpeg
 
-router = APIRouter(tags=["streams"], dependencies=[Depends(require_token)], responses=error_responses(401, 403, 404))
+__all__ = ["router", "encode_jpeg", "BOUNDARY"]
+
+router = APIRouter(tags=["streams"], dependencies=[Depends(require_stream_token)],
+                   responses=error_responses(401, 403, 404, 429, 503))
 BOUNDARY = "vitacframe"
-
-
-def encode_jpeg(rgb: np.ndarray, quality: int = 80) -> bytes:
-    """JPEG bytes of an RGB uint8 image."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise RuntimeError("JPEG encoding failed")
-    return buf.tobytes()
+#: how long a client waits for a frame before checking for shutdown [s].
+WAIT_S = 1.0
 
 
 def _mjpeg(view: str):
-    async def endpoint(request: Request, controller=Depends(get_controller)) -> StreamingResponse:
-        if view not in controller.latest_views():
+    async def endpoint(request: Request, controller=Depends(get_controller)) -> SlotStreamingResponse:
+        state = request.app.state
+        hub = state.view_hub
+        if not await hub.has_view(view):
             raise HTTPException(404, f"no {view!r} view")
-        period = 1.0 / request.app.state.config.api.stream_fps
+        slot = state.stream_slots.acquire(peer_of(request.scope), trusted=True)
+        hub.watch(view)
+        cleanup = once(lambda: hub.unwatch(view), slot.release)
 
         async def frames():
-            while not await request.is_disconnected() and not request.app.state.shutting_down.is_set():
-                image = controller.latest_views().get(view)
-                if image is not None:
-                    jpeg = await asyncio.to_thread(encode_jpeg, image)
+            try:
+                seq = 0
+                while not state.shutting_down.is_set():
+                    frame = await hub.next_frame(view, seq, WAIT_S)
+                    if frame is None:
+                        continue
+                    seq, jpeg = frame
                     yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
                            .encode() + jpeg + b"\r\n")
-                await asyncio.sleep(period)
+            finally:
+                cleanup()
 
-        return StreamingResponse(frames(), media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+        try:
+            return SlotStreamingResponse(frames(), cleanup,
+                                         media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+        except BaseException:
+            cleanup()
+            raise
 
     endpoint.__name__ = f"stream_{view}"
     return endpoint

@@ -14,11 +14,11 @@ _start_lock = threading.Lock()  # the controller refuses a second start; this ke
 
 
 @router.post("/tracing/start", response_model=StartResponse, status_code=status.HTTP_202_ACCEPTED,
-             responses=error_responses(400, 409))
+             responses=error_responses(400, 409, 507))
 def start(request: Request, body: StartRequest | None = Body(None), controller=Depends(get_controller)) -> StartResponse:
     """Start a trace. No body (or an empty one) means the defaults. 409 with the current state
     when running, when a fault is latched, or when the controller refuses (no tactile
-    contact, no model)."""
+    contact, no model); 507 when the episode file cannot be written (read-only or full disk)."""
     from vitac.runtime.control import TraceParams
 
     params = TraceParams(**(body or StartRequest()).model_dump())

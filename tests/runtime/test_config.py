@@ -65,3 +65,41 @@ def test_old_and_new_name_of_one_key_together_are_refused(tmp_path):
     p.write_text("max_tcp_speed: 0.3\nmax_tcp_speed_mps: 0.2\n")
     with pytest.raises(ConfigError, match="max_tcp_speed_mps"):
         load_config(ControllerConfig, p)
+
+
+class _Secret(ConfigModel):
+    token: str | None = Field(None, min_length=16)
+    token_file: str | None = None
+
+
+def test_a_short_secret_is_not_printed_in_the_error(tmp_path):
+    """A too-short `token` is refused naming the field and its length, never its value."""
+    p = tmp_path / "c.yaml"
+    p.write_text("token: hunter2\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(_Secret, p)
+    assert e.value.field == "token" and "hunter2" not in str(e.value) and "7 characters" in str(e.value)
+
+
+def test_duplicate_keys_are_refused_naming_the_key_and_lines(tmp_path):
+    """A key given twice (top level or nested) is an error naming the dotted key and both lines."""
+    p = tmp_path / "c.yaml"
+    p.write_text("name: a\ninner:\n  rate_hz: 1\n  rate_hz: 2\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(_Cfg, p)
+    assert e.value.field == "inner.rate_hz" and "line 3" in str(e.value) and "line 4" in str(e.value)
+    p.write_text("name: a\nname: b\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(_Cfg, p)
+    assert e.value.field == "name"
+
+
+@pytest.mark.parametrize("data, words", [(b"\x89PNG\r\n\x1a\n\x00\x00", "NUL byte"),
+                                         (b"name: \xff\xfe\n", "not UTF-8 text")])
+def test_a_binary_file_is_a_clear_error(tmp_path, data, words):
+    """A binary file is a ConfigError saying what it is not, with no traceback-worthy exception."""
+    p = tmp_path / "c.yaml"
+    p.write_bytes(data)
+    with pytest.raises(ConfigError) as e:
+        load_config(_Cfg, p)
+    assert words in str(e.value) and str(p) in str(e.value)

@@ -385,16 +385,16 @@ def test_killed_writer_leaves_recoverable_partial(tmp_path):
         with pytest.raises(EpisodeError, match="another process|closing mark"):
             Episode.open(partial_path(path))
         with Episode.open(partial_path(path), allow_partial=True) as live:  # a recording in progress
-            assert len(live) == 10
+            assert len(live) == 11  # the first frame at once, then two flushes of 5
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
         proc.stdout.close()
     assert not path.exists()
     with Episode.open(recover(partial_path(path))) as ep:
-        assert len(ep) == 10  # two flushes of 5; the 2 buffered frames died with the process
-        np.testing.assert_array_equal(ep.sim["i"], np.arange(10))
-        assert ep.image("top", 9).shape == (16, 16, 3)
+        assert len(ep) == 11  # 1 + two flushes of 5; the last buffered frame died with the process
+        np.testing.assert_array_equal(ep.sim["i"], np.arange(11))
+        assert ep.image("top", 10).shape == (16, 16, 3)
 
 
 def test_update_episode_is_atomic_and_serialised(tmp_path):

@@ -126,3 +126,23 @@ def test_header_reader_rejects_non_onnx_bytes(data):
     """Bytes that are not a ModelProto with an IR version and a graph raise ValueError."""
     with pytest.raises(ValueError):
         read_onnx_header(data)
+
+
+@pytest.mark.parametrize("key,value,named,words", [
+    ("fps", float("nan"), "fps", "finite"),
+    ("fps", float("inf"), "fps", "finite"),
+    ("fps", 0.0, "fps", "greater than 0"),
+    ("fps", 1e9, "fps", "less than or equal to 1000"),
+    ("chunk_size", 0, "chunk_size", "greater than or equal to 1"),
+    ("normalisation.state_std", [0.5] * 3 + [float("nan")] + [0.5] * 12, "normalisation.state_std.3", "finite"),
+    ("normalisation.action_std", [0.5] * 15 + [0.0], "normalisation.action_std", "> 0"),
+    ("normalisation.action_mean", [float("-inf")] + [0.0] * 15, "normalisation.action_mean.0", "finite"),
+    ("cameras.top.width", 0, "cameras.top.width", "greater than 0"),
+])
+def test_non_finite_or_out_of_range_values_are_refused_at_load(key, value, named, words):
+    """`fps: NaN` (JSON allows the literal) and other non-finite or out-of-range values are refused
+    with the key named, instead of loading a model every start then fails on."""
+    raw = json.dumps(_doc(**{key: value}))  # json writes NaN / Infinity literals
+    with pytest.raises(MetadataError) as info:
+        parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: raw}, "m.onnx")
+    assert info.value.key == named and words in info.value.reason, info.value

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import socket
 import threading
 import time
@@ -13,6 +14,7 @@ import uvicorn
 
 from vitac.runtime.config import build_config
 from vitac.server.config import DaemonConfig
+from vitac.server.connections import ConnectionLimits
 from vitac.server.main import build_app
 
 TOKEN = "test-token-0123456789abcdef"
@@ -38,15 +40,25 @@ def sim_config(episodes_dir: Path, **overrides) -> DaemonConfig:
     return build_config(DaemonConfig, data)
 
 
+@dataclasses.dataclass
+class Running:
+    """A server started by :func:`running_app`."""
+
+    base: str
+    controller: object
+    app: object
+    limits: ConnectionLimits
+
+
 @contextlib.contextmanager
-def running_server(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[tuple[str, object]]:
-    """(base_url, controller) of a uvicorn server in a background thread; shut down on exit."""
-    from vitac.server.daemon import build_controller
+def running_app(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[Running]:
+    """A uvicorn server configured as the daemon's, in a background thread; shut down on exit."""
+    from vitac.server.daemon import build_controller, uvicorn_config
 
     controller = build_controller(config)
     app = build_app(controller, config, token)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=config.api.port, log_level="warning",
-                                           lifespan="off", timeout_graceful_shutdown=2))
+    limits = ConnectionLimits(config.api.max_connections, config.api.header_timeout_s)
+    server = uvicorn.Server(uvicorn_config(app, config, limits, timeout_graceful_shutdown=2))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     base = f"http://127.0.0.1:{config.api.port}"
@@ -56,13 +68,21 @@ def running_server(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[
             raise RuntimeError("uvicorn did not start")
         time.sleep(0.02)
     try:
-        yield base, controller
+        yield Running(base, controller, app, limits)
     finally:
         app.state.shutting_down.set()
         server.should_exit = True
         thread.join(10)
+        app.state.view_hub.close()
         controller.stop()
         controller.close()
+
+
+@contextlib.contextmanager
+def running_server(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[tuple[str, object]]:
+    """(base_url, controller) of a uvicorn server in a background thread; shut down on exit."""
+    with running_app(config, token) as running:
+        yield running.base, running.controller
 
 
 def auth() -> dict[str, str]:

@@ -6,11 +6,14 @@ import time
 import numpy as np
 from control_fixtures import HoldPolicy
 
+from vitac.runtime.camera import Camera, Frame
 from vitac.runtime.capture import ReplayCamera
 from vitac.runtime.control import ControllerState, HardwarePlant, TraceParams, TracingController
+from vitac.runtime.control.config import ControllerConfig
 from vitac.runtime.episode import Episode
 from vitac.runtime.robots.egm import EgmConfig, EgmRobot
 from vitac.runtime.robots.fake_egm import FakeEgmController
+from vitac.runtime.robots.fake_rws import FakeRwsController
 from vitac.runtime.sim.env import SimEnvironment
 from vitac.runtime.sim.sim_config import SimConfig
 from vitac.runtime.tactile import TactilePad
@@ -217,3 +220,55 @@ def test_servo_process_run_after_the_arm_was_moved_starts_from_the_measurement(t
     finally:
         servo.close()
         fake.stop()
+
+
+class _GripperAwareTactile(Camera):
+    """The tactile camera at the hardware edge: the untouched gel while the fake RWS says the right gripper
+    is open (> 10 mm), the grasped cable's imprint once it is closed."""
+
+    name = "tactile"
+
+    def __init__(self, rws, untouched: np.ndarray, pressed: np.ndarray):
+        self.rws, self.untouched, self.pressed, self.index = rws, untouched, pressed, -1
+
+    def read(self) -> Frame:
+        time.sleep(1 / 30)
+        self.index += 1
+        opened = float(self.rws.values[("T_ROB_R", "gripper_target")]) > 10.0
+        return Frame(self.untouched if opened else self.pressed, time.monotonic(), self.index)
+
+
+def test_bringup_against_the_fake_egm_and_rws_controllers(tmp_path):
+    """Real time over EGM + RWS: home from a posture moved by hand, then the pre-trace to the taught start
+    posture (open over RWS, slow checked move, reference, close, contact) and a trace from there."""
+    env, cameras = _sim_scene_and_replayed_cameras()
+    kin = env.kinematics
+    pressed = env.cameras["tactile"].read().image
+    untouched = env.tactile_reference()
+    with FakeRwsController() as rws:
+        robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}, rws_url=rws.url),
+                         kin.lower, kin.upper)
+        robot.bind()
+        fake = FakeEgmController(robot.ports, kin.ready_posture()).start()
+        try:
+            cameras["tactile"] = _GripperAwareTactile(rws, untouched, pressed)
+            plant = HardwarePlant(robot, cameras, object_name="cable")
+            c = TracingController(plant, HoldPolicy(), kin, episodes_dir=tmp_path, realtime=True,
+                                  config=ControllerConfig(deadline_fault=False,
+                                                          bringup={"start_joints_rad": env.q_start.tolist(),
+                                                                   "settle_s": 0.1}))
+            fake.move_by_hand(kin.ready_posture() + 0.05)
+            time.sleep(0.05)
+            home = c.move("home")
+            assert home.ok, home.format()
+            np.testing.assert_allclose(fake.joints(), kin.ready_posture(), atol=5e-3)
+            report = c.prepare()
+            assert report.ok, report.format()
+            np.testing.assert_allclose(fake.joints(), env.q_start, atol=5e-3)
+            assert float(rws.values[("T_ROB_R", "gripper_target")]) == 0.0  # closed after opening to 20 mm
+            assert any(b == {"value": "20.0"} for _, _, b in rws.requests)
+            s = c.run_episode(TraceParams(max_duration_s=0.5), timeout=60)
+            assert s.state == ControllerState.STOPPED, s.fault
+            c.close()
+        finally:
+            fake.stop()

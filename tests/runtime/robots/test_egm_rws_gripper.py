@@ -55,7 +55,7 @@ def test_gripper_targets_are_written_in_mm_to_both_yumi_tasks(rws: FakeRwsContro
 
         np.testing.assert_allclose(robot.command_grippers([0.05, -0.01]), [0.025, 0.0])
         assert [rws.values[k] for k in TARGETS] == ["25.0", "0.0"]
-        assert float(robot._rws.get_rapid_variable_num("gripper_target", "T_ROB_L")) == 25.0  # GET path
+        assert float(robot._rws._rws.get_rapid_variable_num("gripper_target", "T_ROB_L")) == 25.0  # GET path
 
         count = len(rws.requests)
         for bad in ([np.nan, 0.01], [0.01, np.inf], [0.01]):
