@@ -27,6 +27,7 @@ BENCHES: dict[str, str] = {
     "control": "vitac.runtime.benches.control",
     "stop": "vitac.runtime.benches.stop",
     "episode_list": "vitac.runtime.benches.episode_list",
+    "teleop": "vitac.bench_teleop",
     "api": "vitac.server.bench",
 }
 
@@ -46,6 +47,7 @@ ALL_OPTIONS: dict[str, dict[str, object]] = {
     "control": {"config": "paper", "repeats": 20},
     "stop": {"quick": True},
     "episode_list": {},
+    "teleop": {"quick": True},
     "api": {},
 }
 

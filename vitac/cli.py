@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("vitac.export.cli", "export a checkpoint to a self-describing ONNX file"),
     "model": ("vitac.runtime.cli.model", "inspect an exported ONNX model (info)"),
     "trace": ("vitac.runtime.cli.trace", "run one tracing episode (simulator or robot)"),
+    "record": ("vitac.runtime.cli.record", "record demonstrations by teleoperation (simulator or robot)"),
     "replay": ("vitac.runtime.cli.replay", "run a policy open-loop on a recorded episode"),
     "eval": ("vitac.runtime.cli.eval", "closed-loop evaluation on the simulator"),
     "report": ("vitac.runtime.cli.report", "outcome table from labelled episode files"),

@@ -20,7 +20,8 @@ __all__ = ["add_arguments", "run"]
 
 
 class _DaemonDoc(ConfigModel):
-    """The parts of a daemon ``robot.yaml`` that ``vitac trace --robot`` reads (others are ignored)."""
+    """The parts of a daemon ``robot.yaml`` that ``vitac trace --robot`` and ``vitac record --robot`` read
+    (others are ignored)."""
 
     model_config = {"extra": "ignore"}
     backend: str = "egm"
@@ -28,6 +29,7 @@ class _DaemonDoc(ConfigModel):
     episodes_dir: str = "episodes"
     robot: dict = {}
     controller: dict = {}
+    teleop: dict = {}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

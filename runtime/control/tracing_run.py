@@ -238,6 +238,8 @@ class TracingRun:
         answer = self.source.prime(dataclasses.replace(self._prime_obs, now=now))
         self._pending_compute += answer.compute_s
         if not answer.ready:
+            for ev in answer.events:  # e.g. a leader that does not agree with the follower yet
+                self._emit(ev)
             return False
         if answer.blocked_s is not None:
             if self.lockstep:
