@@ -27,7 +27,8 @@ robot:                             # vitac.runtime.robots.egm.EgmConfig + camera
     # capture_latency_s: exposure -> arrival, measured once per camera (docs/robot-bringup.md);
     # frames are stamped with their capture time so each chunk starts where its picture was taken
     top: {source: 0, width: 1280, height: 720, fps: 30, capture_latency_s: 0.10}  # example latencies: measure yours; ZED 2 left image or a GStreamer pipeline
-    tactile: {source: /dev/video2, width: 640, height: 480, fps: 30, capture_latency_s: 0.07}
+    tactile: {source: /dev/video2, width: 640, height: 480, fps: 30, capture_latency_s: 0.07,
+              calibration: /etc/vitac/tactile.npz}   # vitac tactile calibrate (no contact, 30 frames)
 
 controller:                        # vitac.runtime.control.ControllerConfig
   completion_threshold: 0.985

@@ -1,5 +1,6 @@
 """``vitac bench api``: /v1/status latency under 100 concurrent pollers during a simulated
-trace, the servo loop's period with and without that load, the API's answer time with N
+trace, the servo loop's period with and without that load and with 4 clients polling ``GET
+/v1/episodes`` of 1,000 episodes (200 with ``--quick``), the API's answer time with N
 idle peers (up to and past ``api.max_connections``), and the MJPEG frame rate per client
 with 50 SSE clients beside 20 MJPEG clients vs without them.
 
@@ -156,6 +157,12 @@ def run(options: BenchOptions) -> BenchReport:
     try:
         quiet, _ = _trace(controller, seconds, None)
         loaded, lat = _trace(controller, seconds, (f"http://127.0.0.1:{port}/v1/status", pollers))
+        from pathlib import Path as _Path
+
+        from vitac.runtime.benches.episode_list import make_episodes
+
+        make_episodes(_Path(episodes), 200 if options.quick else 1000)
+        list_loaded, list_lat = _trace(controller, seconds, (f"http://127.0.0.1:{port}/v1/episodes", 4))
         for peers in (0, cap // 4, cap // 2, cap - 8, cap + cap // 2):
             floods.append(_idle_flood(port, limits, peers, samples))
         for name, sse_n, mjpeg_n in (("alone_1", 0, 1), ("alone_20", 0, 20), ("with_50_sse", 50, 20)):
@@ -181,7 +188,11 @@ def run(options: BenchOptions) -> BenchReport:
                                         "stream_clients_max": api.stream_clients_max})
     report.results.append(summarise("status_latency_100_pollers", ok, "ms", errors=len(lat) - len(ok),
                                     requests_per_s=len(ok) / seconds))
-    for name, t in (("no_load", quiet), ("100_pollers", loaded)):
+    list_ok = [x for x in list_lat if x >= 0]
+    if list_ok:
+        report.results.append(summarise("episode_list_latency_4_pollers", list_ok, "ms",
+                                        episodes=200 if options.quick else 1000, errors=len(list_lat) - len(list_ok)))
+    for name, t in (("no_load", quiet), ("100_pollers", loaded), ("4_episode_list_pollers", list_loaded)):
         if "servo_period_p99_ms" in t:
             report.results.append(figure(f"servo_period_p99_deviation_{name}", t["servo_period_p99_ms"] - nominal_ms,
                                          "ms", p50_ms=t.get("servo_period_p50_ms"),

@@ -66,6 +66,16 @@ def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
             raise ConfigError(f"{section}.{exc.field}", exc.value, exc.reason, file) from None
 
     nested("controller", ControllerConfig, dict(config.controller))
+    teleop = dict(config.teleop)
+    if teleop:
+        from vitac.runtime.teleop.recording import RecordingConfig
+        from vitac.runtime.teleop.teleop_config import TeleopConfig
+
+        nested("teleop.settings", TeleopConfig, dict(teleop.get("settings") or {}))
+        nested("teleop.recording", RecordingConfig, dict(teleop.get("recording") or {}))
+        leader = teleop.get("leader", "sim" if config.backend == "sim" else None)
+        if leader not in ("sim", "dynamixel", "spacemouse") or (leader == "sim" and config.backend != "sim"):
+            raise ConfigError("teleop.leader", leader, "sim (simulator only), dynamixel or spacemouse", file)
     if config.backend == "egm":
         from vitac.runtime.robots.egm import EgmConfig
 
@@ -74,6 +84,14 @@ def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
         cams = config.robot.get("cameras") or {}
         if set(cams) != {"top", "tactile"}:
             raise ConfigError("robot.cameras", sorted(cams), "expected 'top' and 'tactile' entries", file)
+        calibration = (cams.get("tactile") or {}).get("calibration")
+        if calibration:
+            from vitac.runtime.contact.calibration import SensorCalibration
+
+            try:
+                SensorCalibration.load(calibration)
+            except ConfigError as exc:
+                raise ConfigError("robot.cameras.tactile.calibration", calibration, exc.reason, file) from None
     if config.model is not None and not Path(config.model).is_file():
         raise ConfigError("model", str(config.model), "model file does not exist", file)
     from vitac.runtime.episode.files import check_episodes_dir

@@ -98,6 +98,8 @@ class DaemonConfig(ConfigModel):
             or the scripted expert when ``policy: expert``.
         policy: ``onnx`` (a model file) or ``expert`` (the simulator's scripted expert; sim only).
         episodes_dir: where every run is recorded as an episode file.
+        teleop: teleoperation (leader, haptics, settings, recording defaults;
+            :mod:`vitac.runtime.teleop.factory`); empty = the simulated operator on the simulator.
     """
 
     backend: Literal["sim", "egm"] = "sim"
@@ -109,6 +111,7 @@ class DaemonConfig(ConfigModel):
     logging: LoggingConfig = LoggingConfig()
     robot: dict = {}
     controller: dict = {}
+    teleop: dict = {}
 
     @model_validator(mode="after")
     def _expert_only_in_sim(self) -> "DaemonConfig":

@@ -104,6 +104,7 @@ def serve(config: DaemonConfig, controller: Any | None = None) -> int:
     finally:
         app.state.view_hub.close()
         controller.stop()
+        app.state.recording.close()
         controller.close()
         log.info("daemon stopped; episodes in %s", controller.episodes_dir)
     return 0

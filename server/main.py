@@ -1,4 +1,4 @@
-"""Build the FastAPI app: routers under ``/v1``, ``/metrics``, the dashboard at ``/``.
+"""Build the FastAPI app: routers under ``/v1``, ``/metrics``, the dashboard at ``/``, teleoperation at ``/teleop``.
 
 The app holds no model code: the controller (built by :mod:`vitac.server.daemon`) is the
 only handle to the robot.
@@ -21,11 +21,14 @@ from vitac.server.client_slots import ClientSlots
 from vitac.server.config import DaemonConfig
 from vitac.server.errors import install_error_handlers
 from vitac.server.event_hub import EventHub
-from vitac.server.routers import episodes, events, health, model, robot, status, streams, tracing
+from vitac.server.recording import RecordingService
+from vitac.server.routers import episodes, events, health, model, recording, robot, status, streams, tracing
 from vitac.server.security_headers import SecurityHeadersMiddleware
 from vitac.server.view_hub import ViewHub
 
 STATIC = Path(__file__).resolve().parent / "static"
+#: the HTML pages: path -> file (each served with the CSP of its own inline script)
+PAGES = {"/": STATIC / "index.html", "/teleop": STATIC / "teleop.html"}
 
 
 def build_app(controller: Any, config: DaemonConfig, token: str | None) -> FastAPI:
@@ -52,6 +55,7 @@ def build_app(controller: Any, config: DaemonConfig, token: str | None) -> FastA
     api = config.api
     app.state.event_hub = EventHub(controller)
     app.state.view_hub = ViewHub(controller, api.stream_fps)
+    app.state.recording = RecordingService(controller, config.teleop, subscribers=(app.state.view_hub.stamps,))
     app.state.sse_slots = ClientSlots("event streams", api.sse_clients_max, api.sse_clients_per_peer,
                                       api.sse_clients_reserved)
     app.state.stream_slots = ClientSlots("camera streams", api.stream_clients_max, api.stream_clients_per_peer)
@@ -60,14 +64,19 @@ def build_app(controller: Any, config: DaemonConfig, token: str | None) -> FastA
                            allow_methods=["GET", "POST", "PUT"], allow_headers=["Authorization", "Content-Type"])
     app.add_middleware(BodyGuardMiddleware, guard=app.state.guard, max_body_bytes=api.max_body_bytes,
                        body_timeout_s=api.body_timeout_s)
-    app.add_middleware(SecurityHeadersMiddleware, pages={"/": STATIC / "index.html"})
+    app.add_middleware(SecurityHeadersMiddleware, pages=PAGES)
     install_error_handlers(app)
-    for r in (health, status, tracing, robot, model, episodes, events, streams):
+    for r in (health, status, tracing, robot, recording, model, episodes, events, streams):
         app.include_router(r.router, prefix="/v1")
     app.include_router(metrics_router.router)
 
     @app.get("/", include_in_schema=False)
     def dashboard() -> FileResponse:
-        return FileResponse(STATIC / "index.html", media_type="text/html")
+        return FileResponse(PAGES["/"], media_type="text/html")
+
+    @app.get("/teleop", include_in_schema=False)
+    def teleop_page() -> FileResponse:
+        """The teleoperation page: camera views, manipulability gauges, alerts, episode counter, buttons."""
+        return FileResponse(PAGES["/teleop"], media_type="text/html")
 
     return app

@@ -39,6 +39,20 @@ class StartRequest(RequestModel):
                                              "reference, close, confirm contact); the trace starts if it succeeds")
 
 
+class RecordingStartRequest(RequestModel):
+    """``POST /v1/recording/start`` — every field optional; the config's ``teleop.recording`` defaults apply."""
+
+    object: Text | None = Field(None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_. -]+$")
+    operator: Text | None = Field(None, min_length=1, max_length=64)
+    episodes: int | None = Field(None, ge=1, le=10_000)
+
+
+class RecordingSaveRequest(RequestModel):
+    """``POST /v1/recording/save`` — ``force`` keeps an episode that failed the health gate."""
+
+    force: bool = False
+
+
 class StartResponse(BaseModel):
     episode_id: str
     state: str

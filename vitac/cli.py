@@ -28,6 +28,7 @@ def _silence_stdout() -> None:
 #: name -> (module, one-line help). Modules are imported only when their command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
     "episode": ("vitac.runtime.cli.episode", "inspect, finalise and list episode files (info, show, recover, list)"),
+    "tactile": ("vitac.runtime.cli.tactile", "calibrate a real tactile sensor from no-contact frames, and check it"),
     "label": ("vitac.runtime.cli.label", "write contact and completion labels into episode files"),
     "sim": ("vitac.runtime.sim.cli", "simulator tools (collect demonstrations)"),
     "bench": ("vitac.bench_cli", "run a benchmark (contact, ik, sim, train, inference, control, api, all)"),

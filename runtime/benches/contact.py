@@ -123,6 +123,35 @@ def _accuracy(n: int, seed: int, finer: bool) -> list[dict]:
     return out
 
 
+def _real_set() -> list[dict]:
+    """Figures on the real-image test set (tests/data/real_tactile; skipped when not shipped beside the code)."""
+    from vitac.runtime.benches.real_tactile import DEFAULT_MANIFEST, measure_real_set
+    from vitac.runtime.contact.calibration import SensorCalibration
+
+    if not DEFAULT_MANIFEST.is_file():
+        return []
+
+    def calibrated(ref):
+        e = ContactExtractor(ContactConfig(require_reference=True))
+        if ref is not None:
+            e.set_calibration(SensorCalibration.from_frames(ref, "real"))
+        return e
+
+    def plain(ref):
+        return ContactExtractor(reference=ref) if ref is not None else ContactExtractor()
+
+    out = []
+    for name, factory in (("calibrated", calibrated), ("default", plain)):
+        fig = measure_real_set(factory)["all"]
+        for mode in ("with_reference", "none"):
+            f = fig[mode]
+            out.append(figure(f"real_{name}_{mode}_found", f["found"], "contacts", of=f["contacts"],
+                              centre_error_median_px=f["centre_error_median_px"],
+                              centre_error_max_px=f["centre_error_max_px"]))
+            out.append(figure(f"real_{name}_{mode}_false", f["false_contacts"], "frames", of=f["no_contact_frames"]))
+    return out
+
+
 def run(options: BenchOptions) -> BenchReport:
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -164,6 +193,20 @@ def _run(options: BenchOptions) -> BenchReport:
     report.baselines.append(summarise("paper_pipeline_full_resolution_480", base, "ms", source="measured in this run"))
     report.results.append(figure("speedup_480", float(np.median(base)) / report.results[1]["median"], "x",
                                  note="baseline median / extract_480_reference median (both with a reference frame)"))
+    # a real sensor's setting: a calibration (reference, noise, gel region), drift correction, regions
+    from vitac.runtime.contact.calibration import SensorCalibration
+
+    for refit in (1, 8):  # independent frames; a sensor stream (the robot's setting)
+        ex_cal = []
+        for r in refs480:
+            e = ContactExtractor(ContactConfig(require_reference=True, drift_refit_frames=refit))
+            e.set_calibration(SensorCalibration.from_frames(r, "bench"))
+            ex_cal.append(e)
+        report.results.append(summarise(f"extract_480_calibrated_refit{refit}",
+                                        time_calls(_cycled(lambda k, ex=ex_cal: ex[k].extract(imgs480[k]), imgs480),
+                                                   n, warmup), "ms", reference=True, calibration=True,
+                                        drift_refit_frames=refit))
+    report.results.extend(_real_set())
     print("[bench contact] accuracy ...", file=sys.stderr, flush=True)
     report.results.extend(_accuracy(16 if options.quick else 200, seed=2, finer=not options.quick))
     if not options.quick:  # what the 4x downscaling costs and buys: the same at 240 px working size

@@ -45,6 +45,25 @@ class ContactConfig(ConfigModel):
         close_size: side of the morphological closing applied to the filtered mask; joins the
             two shaded flanks of an indentation whose flat middle barely changes. 0 disables it.
         min_ellipse_points: fewest contour points for an ellipse fit (at least 5).
+        require_reference: a real sensor: without a reference frame (or calibration) the
+            extractor refuses (:class:`~vitac.runtime.contact.extractor.ReferenceMissing`)
+            instead of estimating the gel from the frame, which on a real sensor reports the
+            LED hotspot as a contact. The simulator keeps the estimate (False).
+        noise_k: with a sensor calibration, the per-pixel threshold is
+            ``max(threshold_floor, noise_k * noise)``, ``noise`` the level the sensor's noise
+            reaches about once in 10^4 pixel-frames (:mod:`~vitac.runtime.contact.calibration`) [-].
+        threshold_floor: the lowest per-pixel threshold with a calibration [grey levels].
+        merge_angle_deg: pieces of one elongated imprint are merged when their axes agree
+            within this angle and each lies on the other's axis line [deg].
+        merge_distance: ... and within this distance across the line (fraction of the image side).
+        calibrated_relative_threshold: with a calibration, the threshold is also at least this
+            fraction of the frame's strongest signal: a firm press bulges the gel around the
+            imprint, and the faint halo would pull the centre off the imprint; 0 disables it.
+        drift_refit_frames: with a calibration, the drift's gain and offset are refitted every
+            this many frames and reused in between (1 = every frame, for independent frames; a
+            sensor stream uses 8, 0.27 s at 30 Hz: the drift changes over seconds) [-].
+        min_confidence: with a calibration, contacts of lower confidence are not reported (a
+            region barely over the threshold is more likely a drift residue than an imprint).
     """
 
     polarity: Literal["auto", "bright", "dark"] = "auto"
@@ -59,3 +78,11 @@ class ContactConfig(ConfigModel):
     drift_compensation: bool = True
     close_size: float = Field(0.06, ge=0, le=0.5)
     min_ellipse_points: int = Field(5, ge=5)
+    require_reference: bool = False
+    noise_k: float = Field(1.25, gt=0, le=50)
+    threshold_floor: float = Field(4.0, gt=0, le=255)
+    merge_angle_deg: float = Field(15.0, ge=0, le=90)
+    merge_distance: float = Field(0.04, ge=0, le=0.5)
+    calibrated_relative_threshold: float = Field(0.25, ge=0, lt=1)
+    min_confidence: float = Field(0.05, ge=0, lt=1)
+    drift_refit_frames: int = Field(1, ge=1, le=300)

@@ -17,7 +17,12 @@ class Contact:
         angle_rad: major-axis direction w.r.t. ``+u`` (towards ``+v``), in (-pi/2, pi/2].
         major_px, minor_px: full axis lengths of the fitted (or moment-equivalent) ellipse [px].
         area_px: contact region area in [px^2].
-        method: ``"ellipse"`` (``cv2.fitEllipse`` on the contour) or ``"pca"`` (region moments).
+        method: ``"ellipse"`` (``cv2.fitEllipse`` on the contour), ``"pca"`` (region moments)
+            or ``"merged"`` (several pieces of one elongated imprint, PCA of their union).
+        confidence: in [0, 1]: how far the region's signal stands above its threshold
+            (``1 - exp(-(mean signal / threshold - 1))``); 1 for a strong imprint.
+        n_contacts: separate contacts found in the frame (this one is the largest).
+        pieces: pieces merged into this contact (1 = one region).
     """
 
     u: float
@@ -27,6 +32,9 @@ class Contact:
     minor_px: float
     area_px: float
     method: str
+    confidence: float = 1.0
+    n_contacts: int = 1
+    pieces: int = 1
 
     @property
     def uv(self) -> np.ndarray:

@@ -36,6 +36,20 @@ imprint, brighter or darker than the gel, or colour-shaded on its slopes):
 "No contact" (nothing above threshold, or only specks smaller than the minimum area) is
 returned as ``None``, never as a guessed point.
 
+**With a sensor calibration** (:meth:`ContactExtractor.set_calibration`, a real sensor;
+:mod:`vitac.runtime.contact.calibration`): step 3 compares against the reference corrected
+for the drift since it was taken, per pixel (a low-frequency gain and offset,
+:func:`~vitac.runtime.contact.drift.gain_offset`), only inside the calibrated gel region;
+step 4's threshold is per pixel from the measured noise (``max(threshold_floor, noise_k *
+noise)``); step 5 merges the pieces of one elongated imprint and reports every contact with
+a confidence (:mod:`vitac.runtime.contact.regions`; :meth:`ContactExtractor.extract_all`).
+A refreshed reference (:meth:`set_reference`, at every grasp) keeps the sensor's noise and
+region. With ``require_reference`` (a real sensor) and no reference the extractor raises
+:class:`ReferenceMissing` instead of estimating the gel from the frame: on a real sensor that
+estimate reports the LED hotspot as a contact. With ``drift_refit_frames > 1`` (a sensor
+stream: the drift changes over seconds) the drift fit is reused for that many frames, so a
+calibrated extractor keeps a little state between frames: use one per sensor stream.
+
 Measured (``vitac bench contact``; synthetic 480 px frames with truth, 200 random bands and
 blobs of both polarities with markers, texture and noise): median error 0.29 px with a
 reference frame (p99 0.9 px, all within 2 px), 0.34 px without (p99 1.6 px, 99.5 % within
@@ -55,19 +69,27 @@ import numpy as np
 from vitac.runtime.contact.background import estimate_gel
 from vitac.runtime.contact.config import ContactConfig
 from vitac.runtime.contact.contact import Contact
-from vitac.runtime.contact.drift import coarse_grid, median_change
+from vitac.runtime.contact.calibration import SensorCalibration, smooth_signal
+from vitac.runtime.contact.drift import GainOffsetDrift, coarse_grid, median_change
 from vitac.runtime.contact.image_input import check_image
+from vitac.runtime.contact.regions import find_regions
 from vitac.runtime.contact.shape_fit import fit_contour
-from vitac.runtime.errors import InputError, describe_array
+from vitac.runtime.errors import InputError, VitacError, describe_array
 
-__all__ = ["ContactExtractor"]
+__all__ = ["ContactExtractor", "ReferenceMissing"]
+
+
+class ReferenceMissing(VitacError):
+    """A real sensor's frame without a reference: no contact can be told from the gel (calibrate, or grasp
+    with the pre-trace, which takes the reference)."""
 
 
 class ContactExtractor:
     """Tactile image -> :class:`Contact` or ``None`` (paper section IV-C).
 
-    :meth:`extract` does not change the extractor, so one instance may serve several
-    threads; :meth:`set_reference` should not race with it.
+    Without a calibration :meth:`extract` does not change the extractor, so one instance may
+    serve several threads; with one it caches the drift fit between frames (one extractor per
+    sensor stream). :meth:`set_reference` should not race with it.
 
     Args:
         config: pipeline settings (defaults suit GelSight-like images).
@@ -81,8 +103,32 @@ class ContactExtractor:
         self._reference_colour: np.ndarray | None = None
         self._reference_grey_coarse: np.ndarray | None = None
         self._reference_colour_coarse: np.ndarray | None = None
+        self.calibration: SensorCalibration | None = None
+        self._drift: GainOffsetDrift | None = None
+        self._threshold_map: np.ndarray | None = None
+        self._valid: np.ndarray | None = None
         if reference is not None:
             self.set_reference(reference)
+
+    def set_calibration(self, calibration: SensorCalibration) -> None:
+        """Use a sensor calibration: its reference, per-pixel noise threshold and gel region (module docstring).
+
+        Raises:
+            InputError: the calibration was made at another working resolution than this extractor's.
+        """
+        cfg = self._config
+        if calibration.working_size_px != cfg.working_size_px:
+            raise InputError("calibration.working_size_px", f"{cfg.working_size_px} (the extractor's)",
+                             repr(calibration.working_size_px))
+        self.set_reference(calibration.reference)
+        if calibration.noise.shape != self._reference_work.shape:
+            raise InputError("calibration.noise", f"shape {self._reference_work.shape}", repr(calibration.noise.shape))
+        self.calibration = calibration
+        self._threshold_map = np.maximum(cfg.threshold_floor, cfg.noise_k * calibration.noise).astype(np.float32)
+        self._drift_threshold = 2.0 * float(np.median(self._threshold_map))
+        self._valid = calibration.valid > 0
+        self._valid_f = self._valid.astype(np.float32)
+        self._drift = None
 
     @property
     def config(self) -> ContactConfig:
@@ -113,13 +159,20 @@ class ContactExtractor:
         work, _ = self._to_working(image)
         self._reference_work = work.astype(np.float32)
         self._reference_colour = self._halve_to_working(image)[0] if image.ndim == 3 else None
+        self._reference_colour_f = None if self._reference_colour is None else self._reference_colour.astype(np.float32)
+        self._drift = None  # the drift model caches the reference: rebuilt on the next calibrated frame
         self._reference_grey_coarse = coarse_grid(work)
         self._reference_colour_coarse = coarse_grid(self._reference_colour) if self._reference_colour is not None else None
         self._reference_shape = image.shape
 
     def clear_reference(self) -> None:
-        """Forget the reference frame: estimate the gel from every frame again."""
+        """Forget the reference frame (and a calibration): estimate the gel from every frame again."""
         self._reference_work, self._reference_colour, self._reference_shape = None, None, None
+        self.calibration, self._threshold_map, self._valid = None, None, None
+
+    @property
+    def has_reference(self) -> bool:
+        return self._reference_work is not None
 
     # ---------------------------------------------------------------- pipeline
     def _halve_to_working(self, image: np.ndarray) -> tuple[np.ndarray, int]:
@@ -145,10 +198,62 @@ class ContactExtractor:
 
         Exposed for inspection and visualisation; :meth:`extract` is the API.
         """
+        mask, f, _, _ = self._mask_and_signal(tactile)
+        return mask, f
+
+    def _calibrated_signal(self, tactile: np.ndarray) -> tuple[np.ndarray, int]:
+        """The imprint signal against the drift-corrected reference, zero outside the gel region."""
+        cfg = self._config
+        if tactile.ndim == 3:
+            frame, f = self._halve_to_working(tactile)
+            ref = self._reference_colour_f
+        else:
+            frame, f = self._to_working(tactile)
+            ref = self._reference_work.reshape(frame.shape[0], frame.shape[1], 1)
+        frame = frame.astype(np.float32).reshape(ref.shape)
+        if self._drift is None or self._drift.shape != ref.shape:
+            self._drift = GainOffsetDrift(ref, self._valid, self._drift_threshold)
+            self._corrected, self._since_fit = None, 0
+        corrected = self._corrected
+        if corrected is None or self._since_fit >= cfg.drift_refit_frames:
+            # the drift is slow (LED warm-up, exposure): refit every few frames, not every frame
+            a, b = self._drift.fit(frame)
+            corrected = cv2.add(cv2.multiply(np.ascontiguousarray(a), ref), np.ascontiguousarray(b))
+            self._corrected, self._since_fit = corrected, 0
+        self._since_fit += 1
+        if cfg.polarity == "bright":
+            diff = cv2.subtract(frame, corrected)
+        elif cfg.polarity == "dark":
+            diff = cv2.subtract(corrected, frame)
+        else:
+            diff = cv2.absdiff(frame, corrected)
+        channels = cv2.split(diff)                              # cv2: numpy's max over an axis is ~15x slower
+        signal = channels[0]
+        for ch in channels[1:]:
+            signal = cv2.max(signal, ch)
+        signal = cv2.multiply(smooth_signal(signal), self._valid_f)
+        return signal, f
+
+    def _mask_and_signal(self, tactile: np.ndarray):
+        """(mask uint8 0/255, factor, signal float32, threshold scalar or map) at the working resolution."""
         tactile = check_image("tactile", tactile)
         cfg = self._config
         if self._reference_shape is not None and tactile.shape != self._reference_shape:
             raise InputError("tactile", f"the reference frame's shape {self._reference_shape}", describe_array(tactile))
+        if self._reference_work is None and cfg.require_reference:
+            raise ReferenceMissing("tactile frame of a real sensor without a reference: calibrate the sensor "
+                                   "(vitac tactile calibrate) or take one with the gripper open (the pre-trace)")
+        if self.calibration is not None:
+            signal, f = self._calibrated_signal(tactile)
+            thr = self._threshold_map
+            if cfg.calibrated_relative_threshold > 0:  # the imprint's core, not the gel's bulge around it
+                thr = np.maximum(thr, cfg.calibrated_relative_threshold * float(signal.max()))
+            mask = (signal > thr).view(np.uint8)
+            c = int(round(cfg.close_size * min(tactile.shape[:2]) / f))
+            if c >= 2:  # the signal was smoothed instead of the mask: only the closing remains
+                mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE,
+                                        cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c | 1, c | 1)))
+            return mask * np.uint8(255), f, signal, thr
         if self._uses_colour(tactile):
             rgb, f = self._halve_to_working(tactile)
             ref = self._reference_colour
@@ -181,6 +286,11 @@ class ContactExtractor:
         if cfg.relative_threshold > 0:
             thr = max(thr, cfg.relative_threshold * float(signal.max()))
         mask = (signal > thr).view(np.uint8)
+        return self._filter_mask(mask, tactile, f), f, signal, thr
+
+    def _filter_mask(self, mask: np.ndarray, tactile: np.ndarray, f: int) -> np.ndarray:
+        """Gaussian filter and closing of a thresholded mask (0/1) -> uint8 0/255."""
+        cfg = self._config
         sigma = cfg.blur_sigma * min(tactile.shape[:2]) / f
         if sigma >= 0.3:  # float32: OpenCV's bit-exact uint8 Gaussian is 4x slower
             k = 2 * int(math.ceil(3 * sigma)) + 1
@@ -189,14 +299,18 @@ class ContactExtractor:
         c = int(round(cfg.close_size * min(tactile.shape[:2]) / f))
         if c >= 2:  # join the two shaded flanks of an indentation whose flat middle barely changes
             mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c | 1, c | 1)))
-        return mask * np.uint8(255), f
+        return mask * np.uint8(255)
 
     def extract(self, tactile: np.ndarray) -> Contact | None:
         """The contact in ``tactile`` (RGB uint8 (H, W, 3) or grey (H, W)), or None if there is none.
 
         Raises:
             InputError: wrong type, dtype or shape, or a shape different from the reference frame.
+            ReferenceMissing: ``require_reference`` and no reference.
         """
+        if self.calibration is not None:
+            found = self.extract_all(tactile)
+            return found[0] if found else None
         mask, f = self.contact_mask(tactile)
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not contours:
@@ -212,7 +326,24 @@ class ContactExtractor:
         cu, cv_, angle, major, minor, method = fit
         off = (f - 1) / 2.0
         return Contact(u=f * cu + off, v=f * cv_ + off, angle_rad=_wrap_axis(angle),
-                       major_px=f * major, minor_px=f * minor, area_px=f * f * area_w, method=method)
+                       major_px=f * major, minor_px=f * minor, area_px=f * f * area_w, method=method,
+                       n_contacts=sum(1 for a in areas if a * f * f >= self._config.min_area_fraction * h_img * w_img))
+
+    def extract_all(self, tactile: np.ndarray) -> list[Contact]:
+        """Every contact in ``tactile``, largest first (pieces of one elongated imprint merged; with a
+        calibration, :mod:`vitac.runtime.contact.regions`; without one, the regions of the mask)."""
+        cfg = self._config
+        mask, f, signal, thr = self._mask_and_signal(tactile)
+        h_img, w_img = tactile.shape[:2]
+        regions = find_regions(mask, signal, thr, cfg.min_area_fraction * h_img * w_img / (f * f),
+                               math.radians(cfg.merge_angle_deg), cfg.merge_distance * min(h_img, w_img) / f,
+                               cfg.min_ellipse_points)
+        if self.calibration is not None:
+            regions = [r for r in regions if r.confidence >= cfg.min_confidence]
+        off = (f - 1) / 2.0
+        return [Contact(u=f * r.u + off, v=f * r.v + off, angle_rad=_wrap_axis(r.angle), major_px=f * r.major,
+                        minor_px=f * r.minor, area_px=f * f * r.area, method=r.method, confidence=r.confidence,
+                        n_contacts=len(regions), pieces=r.pieces) for r in regions]
 
 
 def _wrap_axis(angle: float) -> float:

@@ -135,7 +135,8 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
     Keys used: ``backend`` (``sim`` | ``egm``), ``model``, ``policy`` (``onnx`` | ``expert``),
     ``episodes_dir``, ``sim`` (``object``, ``seed``, ``image_size``, ``realtime``), ``robot``
     (EGM: :class:`~vitac.runtime.robots.egm.EgmConfig` fields plus ``cameras``: name ->
-    ``{source, width, height, fps, capture_latency_s}``, ``object``, ``object_kind``), ``controller``
+    ``{source, width, height, fps, capture_latency_s}`` (the tactile one also ``calibration``: a
+    ``vitac tactile calibrate`` file), ``object``, ``object_kind``), ``controller``
     (:class:`ControllerConfig` fields).
 
     Raises:
@@ -187,10 +188,25 @@ def build_controller_from_config(doc: dict[str, Any]) -> TracingController:
                            grippers=grippers)
     else:
         robot = EgmRobot(egm, kin.lower, kin.upper, velocity_limit=kin.velocity_limit)
+    extractor = _real_sensor_extractor(cams["tactile"].get("calibration"))
     cameras = {name: OpenCVCamera(c.get("source", 0), name=name, width=c.get("width"), height=c.get("height"),
                                   fps=c.get("fps"), capture_latency_s=float(c.get("capture_latency_s", 0.0)))
                for name, c in cams.items()}
     plant = HardwarePlant(robot, cameras, object_name=obj, object_kind=kind)
     model = doc.get("model")
     pol = load_policy(model) if model else None
-    return TracingController(plant, pol, kin, cfg, episodes_dir=episodes_dir, realtime=True, servo=servo)
+    return TracingController(plant, pol, kin, cfg, episodes_dir=episodes_dir, realtime=True, servo=servo,
+                             extractor=extractor)
+
+
+def _real_sensor_extractor(calibration: str | None):
+    """The contact extractor of a real tactile sensor: it needs a reference (no hotspot taken for a
+    contact); with ``robot.cameras.tactile.calibration`` the sensor's calibration (reference, noise,
+    gel region; ``vitac tactile calibrate``), else the pre-trace's reference at the first grasp."""
+    from vitac.runtime.contact import ContactConfig, ContactExtractor
+    from vitac.runtime.contact.calibration import SensorCalibration
+
+    extractor = ContactExtractor(ContactConfig(require_reference=True, drift_refit_frames=8))  # one stream
+    if calibration:
+        extractor.set_calibration(SensorCalibration.load(calibration))
+    return extractor

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from vitac.runtime.contact.extractor import ReferenceMissing
 from vitac.runtime.control.action_source import ActionSource
 from vitac.runtime.control.config import ControllerConfig, TraceParams
 from vitac.runtime.control.episode_recorder import EpisodeRecorder
@@ -242,7 +243,11 @@ class TracingController:
             tactile = frames.get("tactile")
             if tactile is None:
                 raise StartRefused("no tactile image (is the tactile camera running?)", self._state)
-            if self.extractor.extract(tactile.image) is None:
+            try:
+                found = self.extractor.extract(tactile.image)
+            except ReferenceMissing as exc:
+                raise StartRefused(f"no tactile reference: {exc}", self._state) from None
+            if found is None:
                 raise StartRefused("no tactile contact: the sliding gripper does not feel the object", self._state)
             label = params.object_label or self.plant.object_name
             servo = self._servo_for_run()  # before the episode file: a refusal leaves nothing behind

@@ -131,6 +131,7 @@ class RecordingSession:
         controller: the tracing controller (its ``episodes_dir`` receives the files).
         source: the :class:`~vitac.runtime.teleop.leader_source.LeaderSource` (a connected leader).
         config: what to record.
+        subscribers: further watchers of every recorded run (the daemon's view stamps).
 
     Attributes:
         state: ``idle`` (between episodes), ``recording``, ``review`` (stopped, not yet saved or
@@ -139,8 +140,9 @@ class RecordingSession:
         last_gate: the health gate's verdict on the episode under review.
     """
 
-    def __init__(self, controller, source, config: RecordingConfig):
+    def __init__(self, controller, source, config: RecordingConfig, subscribers=()):
         self.controller, self.source, self.config = controller, source, config
+        self.subscribers = tuple(subscribers)
         self.gate = HealthGate(config)
         self.state = "idle"
         self.saved: list[Path] = []
@@ -173,7 +175,7 @@ class RecordingSession:
                 if not report.ok:
                     bad = report.steps[-1]
                     raise RecordingRefused(f"the grasp failed at {bad.name}: {bad.detail}")
-            episode_id = self.controller.start(params, source=self.source)
+            episode_id = self.controller.start(params, source=self.source, subscribers=self.subscribers)
             self.state = "recording"
             return episode_id
 

@@ -4,7 +4,9 @@ The tactile view has the extracted contact point drawn (the controller's
 ``latest_views()``). ``<img>`` tags cannot send headers, so on these GET streams the
 token may also be given as ``?token=`` (nowhere else). Frames come from the shared
 :class:`~vitac.server.view_hub.ViewHub` (one encode per view per frame, in its own
-thread); open views are capped per client address (429) and in total (503).
+thread); open views are capped per client address (429) and in total (503). A part whose
+capture time is known carries it as ``X-Frame-Time`` (seconds on the daemon host's
+``time.monotonic`` clock; see :mod:`~vitac.server.view_hub`).
 """
 from __future__ import annotations
 
@@ -42,8 +44,9 @@ def _mjpeg(view: str):
                     frame = await hub.next_frame(view, seq, WAIT_S)
                     if frame is None:
                         continue
-                    seq, jpeg = frame
-                    yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
+                    seq, jpeg, captured = frame
+                    stamp = "" if captured is None else f"X-Frame-Time: {captured:.6f}\r\n"
+                    yield (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n{stamp}\r\n"
                            .encode() + jpeg + b"\r\n")
             finally:
                 cleanup()

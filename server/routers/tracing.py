@@ -23,7 +23,7 @@ def start(request: Request, body: StartRequest | None = Body(None), controller=D
 
     params = TraceParams(**(body or StartRequest()).model_dump())
     with _start_lock:
-        episode_id = controller.start(params)
+        episode_id = controller.start(params, subscribers=(request.app.state.view_hub.stamps,))  # views' capture times
     request.app.state.metrics.traces_started.inc()
     return StartResponse(episode_id=episode_id, state=controller.status().state.value)
 

@@ -8,6 +8,7 @@ import sys
 import time
 
 import httpx
+import numpy as np
 
 from server_harness import TOKEN, auth, free_port, wait_state
 from vitac.runtime.episode import Episode, list_episodes
@@ -88,6 +89,12 @@ def test_example_robot_config_is_valid_and_sections_are_checked(tmp_path):
     model = tmp_path / "m.onnx"
     model.write_bytes(b"x")
     doc["api"]["token_file"], doc["model"] = str(token), str(model)
+    from vitac.runtime.contact.calibration import SensorCalibration
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(90, 110, (3, 48, 64, 3), dtype=np.uint8)
+    doc["robot"]["cameras"]["tactile"]["calibration"] = str(SensorCalibration.from_frames(frames, "t").save(
+        tmp_path / "tactile.npz"))
     good = tmp_path / "robot.yaml"
     good.write_text(yaml.safe_dump(doc))
     r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(good)],
@@ -96,6 +103,15 @@ def test_example_robot_config_is_valid_and_sections_are_checked(tmp_path):
     doc["controller"]["max_tcp_speed_mps"] = 5.0
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(doc))
+    missing = dict(doc, controller={k: v for k, v in doc["controller"].items() if k != "max_tcp_speed_mps"})
+    missing["robot"] = {**doc["robot"], "cameras": {**doc["robot"]["cameras"],
+                                                    "tactile": {**doc["robot"]["cameras"]["tactile"],
+                                                                "calibration": str(tmp_path / "none.npz")}}}
+    nocal = tmp_path / "nocal.yaml"
+    nocal.write_text(yaml.safe_dump(missing))
+    r2 = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(nocal)],
+                        capture_output=True, text=True, timeout=60)
+    assert r2.returncode != 0 and "robot.cameras.tactile.calibration" in r2.stderr, r2.stderr
     r = subprocess.run([sys.executable, "-m", "vitac", "serve", "--check-config", str(bad)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "controller.max_tcp_speed_mps" in r.stderr

@@ -50,10 +50,15 @@ SCRIPT_SINKS = ("innerHTML", "outerHTML", "insertAdjacentHTML", "document.write"
 
 
 def test_dashboard_script_has_no_html_sinks():
-    """Static check: the dashboard's script never parses strings as HTML (values go in as text/DOM nodes)."""
-    page = (REPO / "server" / "static" / "index.html").read_text()
-    script = page[page.index("<script>"):page.index("</script>")]
-    assert [sink for sink in SCRIPT_SINKS if sink in script] == []
+    """Static check: the scripts of every served page (the dashboard, the teleoperation page) never
+    parse strings as HTML (values go in as text/DOM nodes)."""
+    from vitac.server.main import PAGES
+
+    assert {"/", "/teleop"} <= set(PAGES)
+    for path, file in PAGES.items():
+        page = file.read_text()
+        script = page[page.index("<script>"):page.index("</script>")]
+        assert [sink for sink in SCRIPT_SINKS if sink in script] == [], path
 
 
 HOSTILE_NAMES = ("<img src=x onerror=alert(1)>.hdf5", "<img src=x onerror=window.__xss=1>.hdf5",

@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from control_fixtures import HoldPolicy
 
 from vitac.runtime.camera import Camera, Frame
@@ -272,3 +273,29 @@ def test_bringup_against_the_fake_egm_and_rws_controllers(tmp_path):
             c.close()
         finally:
             fake.stop()
+
+
+def test_a_real_sensor_without_a_reference_refuses_the_start(tmp_path):
+    """The hardware extractor needs a reference: without a calibration or a pre-trace the start is refused
+    (the gel estimated from the frame would report the LED hotspot as a contact)."""
+    from vitac.runtime.contact import ContactConfig, ContactExtractor
+    from vitac.runtime.control.states import StartRefused
+
+    env, cameras = _sim_scene_and_replayed_cameras()
+    kin = env.kinematics
+    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
+    robot.bind()
+    fake = FakeEgmController(robot.ports, env.q_start).start()
+    try:
+        plant = HardwarePlant(robot, cameras, object_name="cable")
+        c = TracingController(plant, HoldPolicy(), kin, episodes_dir=tmp_path, realtime=True,
+                              extractor=ContactExtractor(ContactConfig(require_reference=True)))
+        with pytest.raises(StartRefused, match="no tactile reference"):
+            c.start(TraceParams(max_duration_s=0.5))
+        assert not list(tmp_path.glob("*.hdf5*"))
+        c.extractor.set_reference(env.tactile_reference())
+        s = c.run_episode(TraceParams(max_duration_s=0.5), timeout=60)
+        assert s.fault is None or s.fault.kind.value != "internal"
+        c.close()
+    finally:
+        fake.stop()
