@@ -162,6 +162,9 @@ def run(options: BenchOptions) -> BenchReport:
         from vitac.runtime.benches.episode_list import make_episodes
 
         make_episodes(_Path(episodes), 200 if options.quick else 1000)
+        import httpx
+
+        httpx.get(f"http://127.0.0.1:{port}/v1/episodes", timeout=600)  # the index is built once, before
         list_loaded, list_lat = _trace(controller, seconds, (f"http://127.0.0.1:{port}/v1/episodes", 4))
         for peers in (0, cap // 4, cap // 2, cap - 8, cap + cap // 2):
             floods.append(_idle_flood(port, limits, peers, samples))

@@ -5,7 +5,8 @@ simulated operator (the scripted expert moving a virtual replica): each episode 
 by the pre-trace on a fresh scene, recorded until the operator is done, checked by the
 health gate, labelled and kept, or discarded and recorded again.
 
-``vitac record --robot robot.yaml --object towel --episodes 25 --out data/towel`` records
+``vitac record --config robot.yaml --object towel --episodes 25 --out data/towel`` (or
+``--robot``) records
 on the robot with the leader configured under ``teleop:`` in the daemon config; the
 terminal drives it: Enter starts an episode (a foot pedal that types Enter works), Enter
 stops it, then ``s`` saves, ``d`` discards, ``r`` discards and records again. A failed
@@ -25,7 +26,8 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--sim", action="store_true", help="the simulator with the simulated operator")
-    src.add_argument("--robot", type=Path, help="daemon config (robot.yaml, backend egm) with a teleop: section")
+    src.add_argument("--robot", "--config", dest="robot", type=Path,
+                     help="daemon config (robot.yaml, backend egm) with a teleop: section")
     parser.add_argument("--object", default="cable", help="what is traced (simulator: the preset)")
     parser.add_argument("--episodes", type=int, default=5, help="episodes to keep (default 5)")
     parser.add_argument("--out", type=Path, required=True, help="directory the episode files go to")

@@ -77,10 +77,11 @@ class EpisodeRecorder(RunSubscriber):
         chunk = None if sa is None else sa.chunk
         stop = np.nan if sa is None or sa.completion is None else (
             sa.stop_completion if np.isfinite(sa.stop_completion) else sa.completion)
-        frame_age = obs.now - min(obs.frames["top"].timestamp, obs.frames["tactile"].timestamp)
+        age_top, age_tactile = (obs.now - obs.frames[c].timestamp for c in ("top", "tactile"))
         preds = {"step": float(obs.step), "completion": np.nan if sa is None else sa.completion,
                  "stop_completion": stop,
-                 "frame_age_ms": frame_age * 1e3,
+                 "frame_age_ms": max(age_top, age_tactile) * 1e3,   # the oldest stream's
+                 "top_frame_age_ms": age_top * 1e3, "tactile_frame_age_ms": age_tactile * 1e3,
                  "chunk_serial": np.nan if chunk is None else chunk.serial,
                  "chunk_index": np.nan if sa is None else sa.index,
                  "skipped": 0.0 if sa is None else sa.skipped,

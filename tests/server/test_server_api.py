@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import httpx
 import pytest
@@ -68,6 +69,10 @@ def test_trace_over_http_start_conflict_stop_and_label(server):
     wait_state(client, {"running"})
     again = client.post("/v1/tracing/start", json={}, headers=auth())
     assert again.status_code == 409 and again.json()["state"] == "running"
+    deadline = time.monotonic() + 60  # a run stopped before its first frame leaves no file (by design)
+    while (client.get("/v1/status").json().get("step") or 0) < 2:
+        assert time.monotonic() < deadline, "the trace recorded no step"
+        time.sleep(0.02)
     assert client.post("/v1/tracing/stop", headers=auth()).status_code == 200
     wait_state(client, {"stopped", "completed"})
     assert client.post("/v1/tracing/stop", headers=auth()).status_code == 200
