@@ -4,7 +4,7 @@
 """
 from __future__ import annotations
 
-from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
+from vitac.runtime.bench import BenchOptions, BenchReport, figure
 from vitac.runtime.benches import teleop as runtime_teleop
 
 __all__ = ["run"]
@@ -18,13 +18,14 @@ def run(options: BenchOptions) -> BenchReport:
         report.results.append(figure("display_latency", float("nan"), "ms", error=f"not measured: {exc}"))
         return report
     try:
-        d = display_latency(duration_s=5.0 if options.quick else 15.0)
+        doc = display_latency(seconds=3.0 if options.quick else 8.0)
     except Exception as exc:  # noqa: BLE001 - the other figures stand
         report.results.append(figure("display_latency", float("nan"), "ms", error=f"{type(exc).__name__}: {exc}"))
         return report
-    if isinstance(d, dict):
-        report.results.append(figure("display_latency", float(d.get("median_ms", float("nan"))), "ms",
-                                     **{k: v for k, v in d.items() if k != "median_ms"}))
-    else:
-        report.results.append(summarise("display_latency", d, "ms"))
+    for view, summ in (doc.get("client") or {}).items():
+        if summ.get("median_ms") is None:
+            continue
+        report.results.append(figure(f"display_latency_{view}", summ["median_ms"], "ms", p90_ms=summ["p90_ms"],
+                                     p99_ms=summ["p99_ms"], max_ms=summ["max_ms"], frames=summ["frames"],
+                                     viewer="raw client on loopback"))
     return report
