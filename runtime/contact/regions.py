@@ -5,7 +5,8 @@ On a real sensor a faint wire breaks into pieces along its line, and a colour-sh
 ridge into bands on either side of its crest; the largest piece alone is off the imprint's
 centre (10-27 px measured at 480 px). So:
 
-1. connected regions of the mask (8-connected) of at least a quarter of the minimum area;
+1. the regions of the mask (outer contours, filled; their pixel moments) of at least a
+   quarter of the minimum area;
 2. an elongated region (axis ratio >= 2), largest first, absorbs every other region whose
    centroid lies within ``merge_distance`` of its axis line and which is either compact or
    elongated along the same axis (within ``merge_angle_deg``), repeatedly; the merged
@@ -42,14 +43,24 @@ class Region:
     pieces: int
 
 
-def _pca(ys: np.ndarray, xs: np.ndarray) -> tuple[float, float, float, float, float]:
-    cu, cv_ = float(xs.mean()), float(ys.mean())
-    dx, dy = xs - cu, ys - cv_
-    cxx, cyy, cxy = float((dx * dx).mean()), float((dy * dy).mean()), float((dx * dy).mean())
+def _raw_moments(region: np.ndarray, x0: int, y0: int) -> np.ndarray:
+    """Raw pixel moments ``(m00, m10, m01, m20, m11, m02)`` of a 0/1 crop placed at ``(x0, y0)`` (additive)."""
+    m = cv2.moments(region, binaryImage=True)
+    m00, m10, m01 = m["m00"], m["m10"], m["m01"]
+    return np.array([m00, m10 + x0 * m00, m01 + y0 * m00, m["m20"] + 2 * x0 * m10 + x0 * x0 * m00,
+                     m["m11"] + x0 * m01 + y0 * m10 + x0 * y0 * m00, m["m02"] + 2 * y0 * m01 + y0 * y0 * m00])
+
+
+def _pca(raw: np.ndarray) -> tuple[float, float, float, float, float]:
+    """Centroid, principal-axis angle and full axes (``4 sqrt(lambda) + 1``) from raw moments [px]."""
+    m00, m10, m01, m20, m11, m02 = raw
+    cu, cv_ = m10 / m00, m01 / m00
+    cxx, cyy, cxy = m20 / m00 - cu * cu, m02 / m00 - cv_ * cv_, m11 / m00 - cu * cv_
     angle = 0.5 * math.atan2(2 * cxy, cxx - cyy)
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
-    return cu, cv_, angle, 4 * math.sqrt(tr / 2 + disc) + 1.0, 4 * math.sqrt(max(tr / 2 - disc, 0.0)) + 1.0
+    return (float(cu), float(cv_), angle, 4 * math.sqrt(max(tr / 2 + disc, 0.0)) + 1.0,
+            4 * math.sqrt(max(tr / 2 - disc, 0.0)) + 1.0)
 
 
 def _axis_gap(a: float, b: float) -> float:
@@ -73,20 +84,24 @@ def find_regions(mask: np.ndarray, signal: np.ndarray, threshold: np.ndarray | f
         merge_angle_rad, merge_distance_px: the merging rule's tolerances.
         min_ellipse_points: fewest contour points for an ellipse fit of a single region.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats((mask > 0).view(np.uint8), connectivity=8)
+    contours, _ = cv2.findContours((mask > 0).view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    thr = np.asarray(threshold, dtype=np.float32)
+    ratio = signal / thr if thr.ndim else signal * (1.0 / float(thr))
     pieces = []
-    for i in range(1, n):
-        if stats[i, cv2.CC_STAT_AREA] < 0.25 * min_area_px:
+    for contour in contours:
+        x0, y0, w, h = cv2.boundingRect(contour)
+        region = np.zeros((h, w), np.uint8)
+        cv2.drawContours(region, [contour], -1, 1, cv2.FILLED, offset=(-x0, -y0))
+        area = float(cv2.countNonZero(region))
+        if area < 0.25 * min_area_px:
             continue
-        x0, y0 = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
-        ys, xs = np.nonzero(labels[y0:y0 + stats[i, cv2.CC_STAT_HEIGHT], x0:x0 + stats[i, cv2.CC_STAT_WIDTH]] == i)
-        ys, xs = ys + y0, xs + x0
-        cu, cv_, angle, major, minor = _pca(ys, xs)
-        pieces.append({"ids": [i], "ys": ys, "xs": xs, "pca": (cu, cv_, angle, major, minor)})
+        raw = _raw_moments(region, x0, y0)
+        ratio_sum = cv2.mean(ratio[y0:y0 + h, x0:x0 + w], mask=region)[0] * area
+        pieces.append({"contours": [contour], "raw": raw, "ratio_sum": ratio_sum, "pca": _pca(raw)})
     merged = True
     while merged and len(pieces) > 1:
         merged = False
-        pieces.sort(key=lambda p: -p["ys"].size)
+        pieces.sort(key=lambda p: -p["raw"][0])
         for a in pieces:
             cu, cv_, angle, major, minor = a["pca"]
             if major < 2.0 * minor:
@@ -97,33 +112,26 @@ def find_regions(mask: np.ndarray, signal: np.ndarray, threshold: np.ndarray | f
                 bu, bv, bangle, bmajor, bminor = b["pca"]
                 aligned = bmajor < 2.0 * bminor or _axis_gap(angle, bangle) <= merge_angle_rad
                 if aligned and _off_line(cu, cv_, angle, bu, bv) <= merge_distance_px:
-                    a["ids"] += b["ids"]
-                    a["ys"], a["xs"] = np.concatenate([a["ys"], b["ys"]]), np.concatenate([a["xs"], b["xs"]])
-                    a["pca"] = _pca(a["ys"], a["xs"])
-                    pieces.remove(b)
+                    a["contours"] += b["contours"]
+                    a["raw"] = a["raw"] + b["raw"]
+                    a["ratio_sum"] += b["ratio_sum"]
+                    a["pca"] = _pca(a["raw"])
+                    pieces = [q for q in pieces if q is not b]  # by identity: == would compare arrays
                     merged = True
                     break
             if merged:
                 break
-    thr = np.asarray(threshold, dtype=np.float32)
     out = []
     for p in pieces:
-        area = float(p["ys"].size)
+        area = float(p["raw"][0])
         if area < min_area_px:
             continue
-        ratio = signal[p["ys"], p["xs"]] / (thr[p["ys"], p["xs"]] if thr.ndim else float(thr))
-        confidence = float(1.0 - math.exp(-max(float(ratio.mean()) - 1.0, 0.0)))
-        if len(p["ids"]) == 1:
-            i = p["ids"][0]
-            x0, y0, bw, bh = (int(stats[i, k]) for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
-                                                         cv2.CC_STAT_HEIGHT))
-            region = (labels[y0:y0 + bh, x0:x0 + bw] == i).astype(np.uint8)
-            contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(x0, y0))
-            contour = max(contours, key=len)
-            cu, cv_, angle, major, minor, method = fit_contour(contour, mask.shape, min_ellipse_points)
+        confidence = float(1.0 - math.exp(-max(p["ratio_sum"] / area - 1.0, 0.0)))
+        if len(p["contours"]) == 1:
+            cu, cv_, angle, major, minor, method = fit_contour(p["contours"][0], mask.shape, min_ellipse_points)
         else:
             cu, cv_, angle, major, minor = p["pca"]
             method = "merged"
-        out.append(Region(cu, cv_, angle, major, minor, area, method, confidence, len(p["ids"])))
+        out.append(Region(cu, cv_, angle, major, minor, area, method, confidence, len(p["contours"])))
     out.sort(key=lambda r: -r.area)
     return out
