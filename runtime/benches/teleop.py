@@ -10,6 +10,9 @@ haptics through the real serial protocol to the fake microcontroller on a pseudo
 - ``manipulability_to_vibration``: the first observation whose measured manipulability is
   below 0.2 w_max -> the fake microcontroller switching the motor on [ms] (the measured state
   is sampled at the policy rate: add up to one period, 33 ms, for the crossing itself);
+- ``dynamixel_read_*``: one read of the replica (a sync read of position and velocity per bus)
+  through the real ``dynamixel-sdk`` against the fake Protocol 2.0 bus emulating the wire time,
+  both arms on two buses at 1 Mbit/s (the default) and all 16 servos on one bus at 57600 [ms];
 - ``recording_frame_interval``: frame-to-frame intervals of a recorded episode [ms] (p50 /
   p99 / max), with ``recording_rate`` [Hz] and ``recording_dropped_frames`` over
   ``--quick`` 10 s / 60 s;
@@ -145,6 +148,37 @@ def _recording(duration_s: float) -> dict:
             "dropped": int(np.sum(np.maximum(np.round(dt / (1e3 / 30.0)) - 1, 0)))}
 
 
+def _dynamixel_reads(n: int) -> dict[str, list[float]]:
+    """Read times [ms] of the replica over the fake bus (wire time emulated) at 1 Mbit/s and 57600."""
+    from vitac.runtime.teleop.dynamixel_leader import DynamixelLeader, DynamixelLeaderConfig
+    from vitac.runtime.teleop.fake_dynamixel import FakeDynamixelBus
+
+    left_ids, right_ids = [1, 2, 3, 4, 5, 6, 7, 8], [11, 12, 13, 14, 15, 16, 17, 18]
+    arm = {"trigger_open_rad": 0.0, "trigger_closed_rad": -0.8}
+
+    def config(left: str, right: str, baud: int) -> DynamixelLeaderConfig:
+        return DynamixelLeaderConfig(left={"port": left, "joint_ids": left_ids[:7], "trigger_id": 8, **arm},
+                                     right={"port": right, "joint_ids": right_ids[:7], "trigger_id": 18, **arm},
+                                     baud_rate=baud, packet_timeout_margin_ms=300.0)
+
+    def times(lead, k: int) -> list[float]:
+        lead.connect()
+        try:
+            out = []
+            for _ in range(k):
+                lead.read_raw()
+                out.append(lead.read_s * 1e3)
+            return out
+        finally:
+            lead.disconnect()
+
+    with FakeDynamixelBus(left_ids, baud=1_000_000) as a, FakeDynamixelBus(right_ids, baud=1_000_000) as b:
+        fast = times(DynamixelLeader(config(a.path, b.path, 1_000_000)), n)
+    with FakeDynamixelBus(left_ids + right_ids, baud=57600) as one:
+        slow = times(DynamixelLeader(config(one.path, one.path, 57600)), max(3, n // 10))
+    return {"dynamixel_read_2_buses_1mbaud": fast, "dynamixel_read_1_bus_57600": slow}
+
+
 def run(options: BenchOptions) -> BenchReport:
     duration = 10.0 if options.quick else 60.0
     report = BenchReport("teleop", config={"rate_hz": 30, "servo_hz": 250, "recording_s": duration,
@@ -157,6 +191,8 @@ def run(options: BenchOptions) -> BenchReport:
     if lat["alert_ms"] is not None:
         report.results.append(figure("manipulability_to_vibration", lat["alert_ms"], "ms",
                                      note="plus up to one 33 ms policy period of sampling"))
+    for name, samples in _dynamixel_reads(30 if options.quick else 200).items():
+        report.results.append(summarise(name, samples, "ms", wire="emulated by the fake bus"))
     rec = _recording(duration)
     report.results.append(summarise("recording_frame_interval", rec["interval_ms"], "ms"))
     report.results.append(figure("recording_rate", rec["rate_hz"], "Hz"))

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import statistics
 
 import numpy as np
 import pytest
@@ -257,37 +256,29 @@ def test_feedback_reaches_the_haptic_device_and_disconnect_turns_it_off(buses):
         assert mcu.commands[-1][2:6] == bytes(4)
 
 
-def _read_times(lead: DynamixelLeader, n: int) -> list[float]:
-    out = []
-    for _ in range(n):
-        lead.read_raw()
-        out.append(lead.read_s)
-    return out
-
-
-def test_read_timing_on_an_emulated_wire_at_1_mbaud_and_57600():
-    """With wire time emulated: both arms at 1 Mbit/s read well inside a 30 Hz tick; 16 servos at 57600 take > 50 ms."""
+def test_reads_on_an_emulated_wire_at_1_mbaud_and_57600_are_whole():
+    """With wire time emulated, both arms on two buses at 1 Mbit/s and all 16 servos on one bus at 57600 read
+    every servo, in one sync read per bus per tick. (How long a read takes is ``vitac bench teleop``'s; the
+    default baud's reason is the arithmetic: 16 servos at 57600 need more wire time than a 30 Hz tick.)"""
+    assert sync_read_time_s(16, 57600, latency_ms=0) > 1 / 30 > sync_read_time_s(8, 1_000_000, latency_ms=1.0)
     left = FakeDynamixelBus(LEFT_IDS + [LEFT_TRIGGER], baud=1_000_000)
     right = FakeDynamixelBus(RIGHT_IDS + [RIGHT_TRIGGER], baud=1_000_000)
     lead = DynamixelLeader(_config(left.path, right.path, packet_timeout_margin_ms=300.0))  # success path only
     try:
         lead.connect()
-        fast = _read_times(lead, 30)
+        for _ in range(3):
+            _, raw, _ = lead.read_raw()
+            assert raw.shape == (16,) and np.all(np.isfinite(raw))
     finally:
         lead.disconnect()
         left.close()
         right.close()
     with FakeDynamixelBus(ALL_IDS, baud=57600) as slow_bus:
         slow = DynamixelLeader(_config(slow_bus.path, slow_bus.path, baud_rate=57600,
-                                             packet_timeout_margin_ms=300.0))
+                                       packet_timeout_margin_ms=300.0))
         try:
             slow.connect()
-            slow_s = statistics.median(_read_times(slow, 3))
+            _, raw, _ = slow.read_raw()
+            assert raw.shape == (16,) and np.all(np.isfinite(raw))
         finally:
             slow.disconnect()
-    p50 = statistics.median(fast)
-    print(f"\nread both arms (2 buses x 8 servos) at 1 Mbit/s: p50 {p50 * 1e3:.2f} ms, max {max(fast) * 1e3:.2f} ms; "
-          f""
-          f"both arms on one bus at 57600: {slow_s * 1e3:.1f} ms (wire time {sync_read_time_s(16, 57600, latency_ms=0) * 1e3:.1f})")
-    assert p50 < 1 / 30
-    assert slow_s > 0.050
