@@ -23,7 +23,7 @@ Servo tick: Ruckig sample -> ``robot.command_joints`` -> the plant advances (sim
 bookkeeping -> end-to-end latency of a new chunk's first command -> at rest after a stop:
 the run is done and :meth:`TracingRun.finish` closes the episode with its outcome.
 
-Why one module of ~480 lines: the policy-rate half and the servo-rate half share one
+Why one module of ~490 lines: the policy-rate half and the servo-rate half share one
 state machine (the phase, the streamer and the lock that guards them, the stop and fault
 path); split over two files, each half would reach into the other's state.
 """

@@ -21,6 +21,12 @@ Every dataset and attribute is written with its checksum (:mod:`vitac.runtime.ep
 A write that fails (disk full, directory gone read-only) raises
 :class:`~vitac.runtime.errors.EpisodeStorageError`; the frames flushed before stay in the
 ``.partial`` (a ``.partial`` that holds no frame is removed).
+
+Why one module of ~480 lines: the buffer, the flush policy, the checksums of what each flush
+wrote and the close/abandon/discard paths share the writer's state (the open file, the
+buffered rows, the counts flushed, the failure latch); the row checks, the codecs, the
+checksum maths and the index are their own modules (:mod:`~vitac.runtime.episode.row_checks`,
+``codec``, ``integrity``, ``index``).
 """
 from __future__ import annotations
 
@@ -39,9 +45,10 @@ import numpy as np
 from vitac.runtime.episode.codec import ImageCodec, as_codec, dumps_json
 from vitac.runtime.episode.files import fsync_dir, fsync_file, storage_hint
 from vitac.runtime.episode.index import refresh_entry
+from vitac.runtime.episode.row_checks import check_free_group, check_frame_image, check_frame_vector
 from vitac.runtime.episode.integrity import (CHECKED, EVENTS_CRC, IMAGE_CRC_GROUP, crc32, h5_reason, reseal_attrs,
                                              seal_attrs)
-from vitac.runtime.episode.schema import (CAMERAS, OPTIONAL_DATASETS, QUAT_OFFSETS, REQUIRED_DATASETS, SCHEMA,
+from vitac.runtime.episode.schema import (CAMERAS, OPTIONAL_DATASETS, REQUIRED_DATASETS, SCHEMA,
                                           TIMESTAMPS_DATASET, EpisodeMeta, partial_path)
 from vitac.runtime.errors import ConfigError, EpisodeError, EpisodeStorageError, InputError, describe_array
 
@@ -173,55 +180,14 @@ class EpisodeWriter:
 
     # -- appending ----------------------------------------------------------------------
     def _image(self, camera: str, image: Any) -> np.ndarray:
-        a = np.asarray(image)
-        if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
-            raise InputError(camera, "RGB uint8 (H, W, 3)", describe_array(a))
-        hw = a.shape[:2]
-        expected = self._image_shapes.get(camera)
-        if expected is not None and expected != hw:
-            raise InputError(camera, f"uint8 {expected + (3,)} (constant size per camera)", describe_array(a))
-        return a
+        return check_frame_image(camera, image, self._image_shapes.get(camera))
 
     def _vector(self, name: str, value: Any, shape: tuple[int, ...], quaternions: bool) -> np.ndarray:
-        try:
-            a = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(name, f"float array {shape}", type(value).__name__) from None
-        if a.shape != shape or not np.all(np.isfinite(a)):
-            raise InputError(name, f"finite float {shape}", describe_array(a)
-                             + ("" if a.shape != shape else " with non-finite values"))
-        if quaternions:
-            for off in QUAT_OFFSETS:
-                q = a[off:off + 4]
-                norm = float(np.linalg.norm(q))
-                if abs(norm - 1.0) > 1e-3:
-                    raise InputError(f"{name}[{off}:{off + 4}]", "a unit quaternion (qw, qx, qy, qz)",
-                                     f"norm {norm:.6f}")
-                if q[0] < 0:
-                    a[off:off + 4] = -q
-        return a
+        return check_frame_vector(name, value, shape, quaternions)
 
     def _free(self, group: str, data: dict | None) -> dict[str, np.ndarray]:
         """Validate a ``sim``/``predictions`` dict into dataset path -> float array."""
-        out: dict[str, np.ndarray] = {}
-        if data is None:
-            return out
-        if not isinstance(data, dict):
-            raise InputError(group, "dict[str, float | array]", type(data).__name__)
-        for key, value in data.items():
-            if not isinstance(key, str) or not key or "/" in key or key.startswith("."):
-                raise InputError(f"{group} key", "a non-empty name without '/'", repr(key))
-            try:
-                a = np.array(value, dtype=float)
-            except (TypeError, ValueError):
-                raise InputError(f"{group}.{key}", "a number or numeric array", type(value).__name__) from None
-            ds_path = f"{group}/{key}"
-            shape = self._shapes.get(ds_path)
-            if shape is not None and a.shape != shape:
-                raise InputError(f"{group}.{key}", f"float {shape} (as on the first frame that gave it)",
-                                 describe_array(a))
-            out[ds_path] = a
-        return out
+        return check_free_group(group, data, self._shapes)
 
     def append(self, *, top: np.ndarray, tactile: np.ndarray, ee_pose: np.ndarray, joint_positions: np.ndarray,
                gripper: np.ndarray, qpos: np.ndarray, action: np.ndarray, action_cartesian: np.ndarray | None = None,
