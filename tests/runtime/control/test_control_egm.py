@@ -33,14 +33,19 @@ def _sim_scene_and_replayed_cameras():
     return env, cameras
 
 
+def _loopback_egm(kin, q0, **config):
+    """An EgmRobot bound to free loopback ports and the fake controller's arms at ``q0`` (started)."""
+    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}, **config), kin.lower, kin.upper)
+    robot.bind()
+    return robot, FakeEgmController(robot.ports, q0).start()
+
+
 def test_controller_streams_to_egm_and_records_a_robot_episode(tmp_path):
     """Real-time run over EGM: hundreds of EgmSensor commands reach the fake arms, the stop is controlled,
     the episode is recorded as a robot run awaiting its label."""
     env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics
-    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
-    robot.bind()
-    fake = FakeEgmController(robot.ports, env.q_start).start()
+    robot, fake = _loopback_egm(kin, env.q_start)
     try:
         plant = HardwarePlant(robot, cameras, object_name="cable")
         c = TracingController(plant, HoldPolicy(drift=(0.0, -0.02, 0.0)), kin,
@@ -156,9 +161,7 @@ def test_in_process_run_after_the_arm_was_moved_starts_from_the_measurement(tmp_
     is within one step of where the arm is, not a step back toward where run 1 ended."""
     env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics
-    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
-    robot.bind()
-    fake = FakeEgmController(robot.ports, env.q_start).start()
+    robot, fake = _loopback_egm(kin, env.q_start)
     try:
         plant = HardwarePlant(robot, cameras, object_name="cable")
         c = TracingController(plant, HoldPolicy(drift=(0.0, -0.02, 0.0)), kin, episodes_dir=tmp_path, realtime=True)
@@ -247,10 +250,7 @@ def test_bringup_against_the_fake_egm_and_rws_controllers(tmp_path):
     pressed = env.cameras["tactile"].read().image
     untouched = env.tactile_reference()
     with FakeRwsController() as rws:
-        robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}, rws_url=rws.url),
-                         kin.lower, kin.upper)
-        robot.bind()
-        fake = FakeEgmController(robot.ports, kin.ready_posture()).start()
+        robot, fake = _loopback_egm(kin, kin.ready_posture(), rws_url=rws.url)
         try:
             cameras["tactile"] = _GripperAwareTactile(rws, untouched, pressed)
             plant = HardwarePlant(robot, cameras, object_name="cable")
@@ -283,9 +283,7 @@ def test_a_real_sensor_without_a_reference_refuses_the_start(tmp_path):
 
     env, cameras = _sim_scene_and_replayed_cameras()
     kin = env.kinematics
-    robot = EgmRobot(EgmConfig(bind_host="127.0.0.1", ports={"left": 0, "right": 0}), kin.lower, kin.upper)
-    robot.bind()
-    fake = FakeEgmController(robot.ports, env.q_start).start()
+    robot, fake = _loopback_egm(kin, env.q_start)
     try:
         plant = HardwarePlant(robot, cameras, object_name="cable")
         c = TracingController(plant, HoldPolicy(), kin, episodes_dir=tmp_path, realtime=True,
