@@ -199,13 +199,11 @@ class ChunkRunner:
             return end
         return min(self._entry_step + self.n_action_steps, end)
 
-    def add_result(self, result: InferenceResult, t: int | None = None) -> Chunk:
-        """Take in a finished inference (its latency is measured) at policy step ``t``; returns the chunk.
+    def add_result(self, result: InferenceResult) -> Chunk:
+        """Take in a finished inference (its latency is measured); returns the chunk.
 
         A chunk request's result waits for its hand-over; a probe's only refreshes the stop
-        completion. ``t`` is the step it is taken in at (unused by the selection; kept for
-        the caller's bookkeeping). The caller checks ``result.error`` and finiteness before
-        (the controller faults).
+        completion. The caller checks ``result.error`` and finiteness before (the controller faults).
         """
         actions, completion = _check_output(result.output)
         self._latencies.append(max(0.0, result.latency_s))

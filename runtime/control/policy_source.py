@@ -114,7 +114,7 @@ class PolicySource(ActionSource):
         else:
             for result in self.runner.poll(observation.now):
                 compute.append(self._check(result, observation.time_s))
-                self.runner.add_result(result, t)
+                self.runner.add_result(result)
         sa = self.runner.action(t)  # hands over to a new chunk first, so a request below plans from it
         if not self.sync and self.runner.wants_request(t):
             self.runner.submit(self._request(observation))

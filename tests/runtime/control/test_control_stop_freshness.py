@@ -46,7 +46,7 @@ def _stop_step(runner: ChunkRunner, delay_steps: int = 0, steps: int = 400) -> t
     for t in range(steps):
         now = t / FPS
         for r in runner.poll(now):
-            runner.add_result(r, t)
+            runner.add_result(r)
         sa = runner.action(t)
         actions.append(sa)
         start = max(0, t - delay_steps)
@@ -96,7 +96,7 @@ def test_probes_start_only_once_the_executed_completion_reaches_the_arm_level():
     requests = 0
     for t in range(90):  # completion stays 0 before END_STEP
         for r in runner.poll(t / FPS):
-            runner.add_result(r, t)
+            runner.add_result(r)
         runner.action(t)
         assert not runner.wants_probe(t)
         if runner.wants_request(t):
