@@ -5,7 +5,7 @@ RUNTIME_VENV := .venv-runtime
 # CPU build on these machines' local disk; a different spec may pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: test demo setup setup-runtime system-deps sim-model ablation clean
+.PHONY: test demo setup setup-runtime system-deps sim-model ablation clean lerobot-venv
 
 # -qq on the editable installs: setuptools prints an "Editable installation" notice for every
 # package-dir-mapped editable install (vitac.runtime -> runtime/); errors still show.
@@ -21,6 +21,13 @@ $(RUNTIME_VENV)/.installed: pyproject.toml
 	$(RUNTIME_VENV)/bin/pip install -q --upgrade pip
 	$(RUNTIME_VENV)/bin/pip install -qq -e .
 	touch $@
+
+# LeRobot's ACT in its own venv (it pins torch < 2.11 and needs torchvision): `vitac bench train`
+# runs it beside ours when present. About 6 GB (a CUDA build of torch 2.9.1 on x86_64); not in CI.
+LEROBOT_VENV := .venv-lerobot
+lerobot-venv:
+	test -x $(LEROBOT_VENV)/bin/python || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install -q "torch==2.9.1" "torchvision==0.24.1" "lerobot==0.4.4"
 
 setup: $(VENV)/.installed
 setup-runtime: $(RUNTIME_VENV)/.installed

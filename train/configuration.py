@@ -221,6 +221,12 @@ class TrainConfig(ConfigModel):
         precision: ``auto`` (bf16 autocast where the hardware has bf16 units: CUDA or a
             CPU with AVX512-BF16/AMX; else fp32), ``fp32`` or ``bf16``.
         channels_last: convolution memory layout (faster with oneDNN / cuDNN).
+        compile: run the network through ``torch.compile`` (TorchInductor: fused element-wise
+            kernels, dropout and norms; the matmuls and convolutions stay oneDNN/BLAS). A
+            one-off compile of about 2 minutes on a 2-core CPU, then faster steps
+            (``vitac bench train`` measures both); off by default so short runs don't pay it.
+        fused_optimizer: AdamW's fused kernel (one pass over the parameters per step) rather
+            than the per-tensor ``foreach`` one; falls back when the device has none.
         val_every: validate every N epochs (the best checkpoint is chosen on it).
         checkpoint_every: write the ``last`` checkpoint every N epochs.
         pretrained_backbone: local torchvision ResNet18 ImageNet weights (``.pth`` or
@@ -239,6 +245,8 @@ class TrainConfig(ConfigModel):
     device: Literal["auto", "cpu", "cuda"] = "auto"
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     channels_last: bool = True
+    compile: bool = False
+    fused_optimizer: bool = True
     val_every: int = Field(1, ge=1)
     checkpoint_every: int = Field(1, ge=1)
     pretrained_backbone: str | None = None

@@ -125,7 +125,8 @@ class ViTacACT(nn.Module):
         keep = None
         if action_is_pad is not None:
             keep = torch.cat([torch.ones(b, 2, dtype=torch.bool, device=state.device), ~action_is_pad], dim=1)
-        out = self.vae_encoder(tokens, self.vae_pos.to(tokens.dtype), keep)[:, 0]  # (B, D)
+        # only the CLS output is read: its last layer computes that row alone (exact, ~1/5 less work)
+        out = self.vae_encoder(tokens, self.vae_pos.to(tokens.dtype), keep, n_out=1)[:, 0]  # (B, D)
         stats = self.vae_latent_proj(out)
         return stats[:, : self.config.latent_dim], stats[:, self.config.latent_dim:]
 

@@ -143,10 +143,14 @@ def build_optimizer(model: ViTacACT, config: TrainConfig, total_steps: int = 0):
     if model.backbone_parameters():
         groups.append({"params": model.backbone_parameters(), "lr": o.lr_backbone, "name": "backbone"})
     # fused: one kernel per step instead of a dozen per tensor (CPU and CUDA; torch >= 2.4)
-    try:
-        optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, fused=True)
-    except (RuntimeError, TypeError):  # a device without a fused kernel
-        optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay)
+    optimizer = None
+    if config.fused_optimizer:
+        try:
+            optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, fused=True)
+        except (RuntimeError, TypeError):  # a device without a fused kernel
+            log.info("AdamW: no fused kernel here; using the foreach one")
+    if optimizer is None:
+        optimizer = torch.optim.AdamW(groups, lr=o.lr, weight_decay=o.weight_decay, foreach=True)
     warm, floor = o.warmup_steps, o.min_lr_ratio
     span = max(1, total_steps - warm)
 
@@ -239,6 +243,9 @@ class Trainer:
         if self.dist.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+        if config.compile:  # after DDP, as torch recommends; checkpoints still read self.model
+            self.net = torch.compile(self.net)
+            log.info("torch.compile: the first steps of training and of validation compile (minutes on a CPU)")
         # -- loaders ---------------------------------------------------------------------
         d = config.data
         common = dict(stats=self.stats, chunk_size=p.chunk_size, preprocessing=self.preprocessing,

@@ -68,13 +68,24 @@ class EncoderLayer(nn.Module):
         self.dropout1, self.dropout2 = nn.Dropout(dropout), nn.Dropout(dropout)
         self.pre_norm = pre_norm
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_keep: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_keep: torch.Tensor | None = None,
+                n_out: int | None = None) -> torch.Tensor:
+        """``x (B, S, D)`` -> ``(B, S, D)``, or only the first ``n_out`` tokens ``(B, n_out, D)``.
+
+        Every token's output depends on all keys but only on its own query row, and the
+        norms, feed-forward and dropout act per token; so computing the first ``n_out`` rows
+        alone gives exactly those rows of the full layer, at ``n_out / S`` of its query-side
+        cost (the key/value projections still see all ``S`` tokens).
+        """
+        q = x if n_out is None else x[:, :n_out]
+        q_pos = pos if n_out is None else pos[:, :n_out]
         if self.pre_norm:
             h = self.norm1(x)
-            x = x + self.dropout1(self.self_attn(h + pos, h + pos, h, key_keep))
-            return x + self.dropout2(self.ff(self.norm2(x)))
-        x = self.norm1(x + self.dropout1(self.self_attn(x + pos, x + pos, x, key_keep)))
-        return self.norm2(x + self.dropout2(self.ff(x)))
+            hq = h if n_out is None else h[:, :n_out]
+            q = q + self.dropout1(self.self_attn(hq + q_pos, h + pos, h, key_keep))
+            return q + self.dropout2(self.ff(self.norm2(q)))
+        q = self.norm1(q + self.dropout1(self.self_attn(q + q_pos, x + pos, x, key_keep)))
+        return self.norm2(q + self.dropout2(self.ff(q)))
 
 
 class DecoderLayer(nn.Module):
@@ -119,10 +130,17 @@ class TransformerEncoder(nn.Module):
         self.norm = nn.LayerNorm(d_model) if pre_norm else nn.Identity()
         _xavier(self)
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_keep: torch.Tensor | None = None) -> torch.Tensor:
-        """``x (B, S, D)``, ``pos (1 or B, S, D)`` -> ``(B, S, D)``."""
-        for layer in self.layers:
-            x = layer(x, pos, key_keep)
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, key_keep: torch.Tensor | None = None,
+                n_out: int | None = None) -> torch.Tensor:
+        """``x (B, S, D)``, ``pos (1 or B, S, D)`` -> ``(B, S, D)``.
+
+        ``n_out``: return only the first ``n_out`` tokens ``(B, n_out, D)``; the last layer
+        then computes only those rows (exact: :meth:`EncoderLayer.forward`). The CVAE
+        encoder reads only its CLS token, so it asks for one.
+        """
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            x = layer(x, pos, key_keep, n_out if i == last else None)
         return self.norm(x)
 
 
