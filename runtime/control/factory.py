@@ -44,12 +44,30 @@ def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
     return ExpertPolicy(expert, lambda: float(plant.env.truth().arc_length_m), start, chunk_size=chunk_size)
 
 
-def load_policy(model: str | Path, onnx_config: dict | None = None) -> Policy:
-    """An :class:`~vitac.runtime.policy.OnnxPolicy` from a file.
+def load_policy(model: str | Path, onnx_config: dict | None = None, remote: dict | None = None) -> Policy:
+    """An :class:`~vitac.runtime.policy.OnnxPolicy` from a file, or a
+    :class:`~vitac.runtime.remote.RemotePolicy` when ``model`` is a policy server's address
+    (``ws://host:port[?image_codec=jpeg&jpeg_quality=90]``; docs/remote-policy.md).
+
+    Args:
+        model: an exported ``.onnx`` file or ``ws://host:port``.
+        onnx_config: :class:`~vitac.runtime.policy.OnnxPolicyConfig` fields (a file only; the
+            server chooses its own providers, so they are ignored for an address).
+        remote: :class:`~vitac.runtime.remote.RemotePolicyConfig` fields other than ``url``
+            (``token_file``, ``image_codec``, ``jpeg_quality``, timeouts); the address's query
+            string overrides them. The token also comes from ``VITAC_POLICY_TOKEN[_FILE]``.
 
     Raises:
-        ModelError: missing file, foreign schema, bad metadata.
+        ModelError: missing file, foreign schema, bad metadata; RemotePolicyError (a
+            ModelError) when the server refuses, is unreachable or speaks another protocol.
     """
+    from vitac.runtime.remote.address import is_remote_model
+
+    if is_remote_model(model):
+        from vitac.runtime.remote import RemotePolicy, parse_remote_model
+
+        url, query = parse_remote_model(model)
+        return RemotePolicy.connect({**(remote or {}), **query, "url": url})
     from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
 
     cfg = build_config(OnnxPolicyConfig, onnx_config or {})

@@ -49,6 +49,10 @@ def resolve_model(model: str | Path | None, policy: str = "onnx") -> Path | None
             raise BundledModelMissing(path)
         return path
     path = Path(model)
+    from vitac.runtime.remote.address import is_remote_model
+
+    if is_remote_model(model):  # a policy server (ws://host:port): load_policy connects to it
+        return path
     if not path.is_file():
         raise ModelError(f"model file {str(path)!r} does not exist (expected an exported .onnx from `vitac export`)")
     return path
