@@ -7,6 +7,10 @@ caption with the frame index, its time [s], the completion label ``I`` when the 
 labelled (``held`` on frames without contact, where the no-contact rule carries it), and the
 centre weight ``w``. A title band names the file, object, kind, sim/real,
 length and outcome. Drawn with OpenCV (its Hershey fonts are ASCII only).
+
+The sheet is for quick looks (one PNG, no viewer); to scrub a whole episode — every frame,
+completion predicted vs label, TCP paths in 3D, events — ``vitac episode view`` logs it to
+Rerun (:mod:`vitac.runtime.viewer.episode_log`, docs/viewer.md).
 """
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""``vitac serve``: the on-robot daemon (``--sim`` for the embedded simulator)."""
+"""``vitac serve``: the on-robot daemon (``--sim`` for the embedded simulator).
+
+``--rerun URL`` streams every trace live to a running Rerun viewer, ``--rerun-save FILE.rrd``
+saves it (written atomically when the daemon stops): a
+:class:`~vitac.runtime.viewer.live.LiveRerunLogger` watching every run of the controller
+(docs/viewer.md; the ``viewer`` extra).
+"""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", help="sim object preset (default cable)")
     parser.add_argument("--episodes-dir", type=Path, help="where runs are recorded")
     parser.add_argument("--json-logs", action="store_true", help="JSON lines on stderr")
+    live = parser.add_mutually_exclusive_group()
+    live.add_argument("--rerun", metavar="URL", help="stream every trace live to a Rerun viewer "
+                      "(e.g. rerun+http://127.0.0.1:9876/proxy)")
+    live.add_argument("--rerun-save", type=Path, metavar="FILE", help="save every trace to this .rrd "
+                      "(written when the daemon stops)")
 
 
 def config_from_args(args: argparse.Namespace) -> DaemonConfig:
@@ -92,7 +103,9 @@ def check_sections(config: DaemonConfig, file: Path | None = None) -> None:
                 SensorCalibration.load(calibration)
             except ConfigError as exc:
                 raise ConfigError("robot.cameras.tactile.calibration", calibration, exc.reason, file) from None
-    if config.model is not None and not Path(config.model).is_file():
+    from vitac.runtime.remote.address import is_remote_model
+
+    if config.model is not None and not is_remote_model(config.model) and not Path(config.model).is_file():
         raise ConfigError("model", str(config.model), "model file does not exist", file)
     from vitac.runtime.episode.files import check_episodes_dir
 
@@ -118,6 +131,33 @@ def run(args: argparse.Namespace) -> int:
     from vitac.server.daemon import serve
 
     configure_logging(config.logging.json_lines, config.logging.level)
-    return serve(config)
+    if getattr(args, "rerun", None) is None and getattr(args, "rerun_save", None) is None:
+        return serve(config)
+    return _serve_with_rerun(config, args.rerun, args.rerun_save)
+
+
+def _serve_with_rerun(config: DaemonConfig, url: str | None, save: Path | None) -> int:
+    """:func:`~vitac.server.daemon.serve` with a live Rerun logger on every run; the recording
+    is closed (the ``.rrd`` renamed to its final name) after the controller has stopped."""
+    import logging
+
+    from vitac.runtime.viewer.live import LiveRerunLogger
+    from vitac.runtime.viewer.sdk import RecordingSink
+    from vitac.server.daemon import build_controller, serve
+
+    sink = RecordingSink(save=save, connect=url, name="vitac serve")  # a missing SDK or viewer: before start-up
+    try:
+        controller = build_controller(config)
+        logger = LiveRerunLogger.attach(controller, sink)
+    except BaseException:
+        sink.abandon()
+        raise
+    try:
+        return serve(config, controller)
+    finally:
+        out = logger.close()
+        logging.getLogger("vitac.server").info("rerun: %d steps logged (%d dropped, %d without images) to %s",
+                                               logger.logged, logger.dropped, logger.images_skipped,
+                                               out or sink.target)
 
 

@@ -6,6 +6,9 @@
   stdout and nothing else.
 - ``vitac episode show FILE --out sheet.png [--frames N]``: a contact sheet
   (:mod:`vitac.runtime.contact_sheet`), written atomically.
+- ``vitac episode view FILE [--save out.rrd | --connect [URL]] [--no-contact-shape]``: the episode
+  logged to Rerun (:mod:`vitac.runtime.viewer.episode_log`; the ``viewer`` extra): saved as an
+  ``.rrd`` beside the file (or ``--save``), or streamed to a running viewer with ``--connect``.
 - ``vitac episode recover FILE.partial [--out FILE]``: finalise a file a crash left behind
   (:func:`vitac.runtime.episode.recover`); one that cannot be made whole is moved to
   ``quarantine/`` (nothing deleted), said in one line, exit status 1.
@@ -33,7 +36,7 @@ __all__ = ["add_arguments", "run", "episode_summary", "verify_images", "json_saf
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Sub-commands ``info``, ``show``, ``recover``, ``list``."""
+    """Sub-commands ``info``, ``show``, ``view``, ``recover``, ``list``."""
     sub = parser.add_subparsers(dest="action", required=True)
     info = sub.add_parser("info", help="print a summary of an episode file")
     info.add_argument("file", type=Path, help="episode file (.hdf5)")
@@ -46,6 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     show.add_argument("--frames", type=int, default=8, help="number of evenly spaced frames (default 8)")
     show.add_argument("--tile-height", type=int, default=240, help="image height in each tile [px]")
     show.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
+    view = sub.add_parser("view", help="log an episode to the Rerun viewer (saved as .rrd, or streamed)")
+    view.add_argument("file", type=Path, help="episode file (.hdf5)")
+    where = view.add_mutually_exclusive_group()
+    where.add_argument("--save", type=Path, default=None, help="the .rrd file to write (default: FILE with .rrd)")
+    where.add_argument("--connect", nargs="?", const="rerun+http://127.0.0.1:9876/proxy", default=None,
+                       metavar="URL", help="stream to a running viewer (default URL rerun+http://127.0.0.1:9876/proxy)")
+    view.add_argument("--no-contact-shape", action="store_true",
+                      help="skip re-extracting the contact ellipse (no tactile decode)")
+    view.add_argument("--partial", action="store_true", help="accept a file without the closing mark")
     rec = sub.add_parser("recover", help="finalise a .partial file left by a crash")
     rec.add_argument("file", type=Path, help="the .partial file")
     rec.add_argument("--out", type=Path, default=None, help="final name (default: FILE without .partial)")
@@ -181,6 +193,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.action == "list":
         return _list(args.directory, args.json)
+    if args.action == "view":
+        from vitac.runtime.viewer.episode_log import view_episode
+
+        s = view_episode(args.file, save=args.save, connect=args.connect, contact_shape=not args.no_contact_shape,
+                         allow_partial=args.partial)
+        verb = "sent to" if args.connect else "wrote"
+        print(f"{verb} {s.target} ({s.frames} frames, contact on {s.contact_frames}, {s.events} events, "
+              f"{len(s.entities)} entities, {s.elapsed_s:.2f} s)")
+        return 0
     with Episode.open(args.file, allow_partial=args.partial) as ep:
         if args.action == "info":
             summary = episode_summary(ep)

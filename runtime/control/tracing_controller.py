@@ -112,6 +112,8 @@ class TracingController(BringUpMotions):
         self._done = threading.Event()
         self._done.set()
         self.last_summary: RunSummary | None = None
+        #: watchers of every run (a live viewer), before the per-start ``subscribers``
+        self.subscribers: list[RunSubscriber] = []
         self._executor = None
         self._servo = servo
         if servo is not None and not (realtime and self.config.servo_process and self.config.inference_mode == "async"):
@@ -200,7 +202,8 @@ class TracingController(BringUpMotions):
                 source (a teleoperation leader, a scripted one) runs through the same
                 clamp -> IK -> Ruckig -> robot path under the same safety checks.
             subscribers: further watchers of this run's step records and events (after the
-                event stream, the recorder, the telemetry and the truth tracker).
+                event stream, the recorder, the telemetry, the truth tracker and
+                :attr:`subscribers`, the watchers of every run).
 
         Raises:
             StartRefused: already running or stopping, a fault latched, no model, or no
@@ -266,7 +269,7 @@ class TracingController(BringUpMotions):
                              config=self.config, params=params, extractor=self.extractor,
                              manipulability=self.manipulability, events=EventStream(self.bus, episode_id),
                              recorder=recorder, lockstep=not self.realtime, servo=servo,
-                             subscribers=subscribers)
+                             subscribers=(*self.subscribers, *subscribers))
             self._run = run
             self._done.clear()
             self._state = ControllerState.RUNNING

@@ -270,6 +270,24 @@ class Episode:
             raise EpisodeCorruptError(self.path, f"dataset /observations/images/{camera}[{index}]: cannot be read "
                                       f"(corrupt or truncated): {h5_reason(exc)}") from None
 
+    def image_data(self, camera: str, index: int) -> np.ndarray:
+        """Frame ``index`` of ``camera`` as stored: 1-D uint8 coded bytes (PNG/JPEG file bytes, or
+        raw RGB for ``raw``; :meth:`image_codec` says which), CRC32-checked, not decoded.
+
+        Raises:
+            InputError: unknown camera or index out of range.
+            EpisodeCorruptError: its bytes fail their CRC32 or cannot be read.
+        """
+        self._camera(camera)
+        i = int(index) + (self._n if int(index) < 0 else 0)
+        if not 0 <= i < self._n:
+            raise InputError("index", f"a frame index in [0, {self._n})", repr(index))
+        data = np.asarray(self._read_images(camera, i), dtype=np.uint8)
+        crcs = self._image_crcs.get(camera)
+        if crcs is not None:
+            check_crc(data, crcs[i], f"dataset /observations/images/{camera}[{i}]", self.path)
+        return data
+
     def image(self, camera: str, index: int) -> np.ndarray:
         """Frame ``index`` of ``camera`` as RGB uint8 ``(H, W, 3)``.
 
