@@ -29,6 +29,8 @@ BENCHES: dict[str, str] = {
     "episode_list": "vitac.runtime.benches.episode_list",
     "teleop": "vitac.bench_teleop",
     "api": "vitac.server.bench",
+    "remote": "vitac.bench_remote",
+    "viewer": "vitac.runtime.viewer.bench",
 }
 
 
@@ -49,6 +51,8 @@ ALL_OPTIONS: dict[str, dict[str, object]] = {
     "episode_list": {},
     "teleop": {"quick": True},
     "api": {},
+    "remote": {"quick": True},
+    "viewer": {"quick": True},
 }
 
 

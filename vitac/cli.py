@@ -29,6 +29,7 @@ def _silence_stdout() -> None:
 COMMANDS: dict[str, tuple[str, str]] = {
     "episode": ("vitac.runtime.cli.episode", "inspect, finalise and list episode files (info, show, recover, list)"),
     "tactile": ("vitac.runtime.cli.tactile", "calibrate a real tactile sensor from no-contact frames, and check it"),
+    "dataset": ("vitac.runtime.cli.dataset", "convert episode files to and from LeRobotDataset v3 (export, import)"),
     "label": ("vitac.runtime.cli.label", "write contact and completion labels into episode files"),
     "sim": ("vitac.runtime.sim.cli", "simulator tools (collect demonstrations)"),
     "bench": ("vitac.bench_cli", "run a benchmark (contact, ik, sim, train, inference, control, api, all)"),
@@ -40,6 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("vitac.runtime.cli.replay", "run a policy open-loop on a recorded episode"),
     "eval": ("vitac.runtime.cli.eval", "closed-loop evaluation on the simulator"),
     "report": ("vitac.runtime.cli.report", "outcome table from labelled episode files"),
+    "policy-server": ("vitac.runtime.cli.policy_server", "serve an ONNX policy over a websocket to a remote robot"),
     "serve": ("vitac.server.cli", "run the on-robot daemon and its REST API"),
     "robot": ("vitac.server.robot_cli", "read-only bring-up check of a real YuMi (EGM, RWS, grippers)"),
 }
@@ -50,7 +52,7 @@ def _top_parser() -> argparse.ArgumentParser:
         prog="vitac",
         description="ViTac-Tracing: train, export, run and serve a visual-tactile tracing policy.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="commands:\n" + "\n".join(f"  {n:<9} {h}" for n, (_, h) in COMMANDS.items()),
+        epilog="commands:\n" + "\n".join(f"  {n:<13} {h}" for n, (_, h) in COMMANDS.items()),
     )
     parser.add_argument("command", nargs="?", help="one of the commands below")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

@@ -119,3 +119,26 @@ def test_same_seed_same_run(synthetic_data, tmp_path):
 
     a, b, c = losses(0, "a"), losses(0, "b"), losses(1, "c")
     assert a == b and a != c
+
+
+@pytest.mark.slow
+def test_compiled_training_follows_eager_training_and_saves_plain_checkpoints(synthetic_data, tmp_path, monkeypatch):
+    """compile=True: the same losses as eager (inductor drawing its random numbers as eager does), and a
+    checkpoint that loads into the plain, uncompiled network (no ``_orig_mod.`` prefixes)."""
+    import torch._inductor.config as inductor_config
+
+    monkeypatch.setattr(inductor_config, "fallback_random", True)
+
+    def run(compiled: bool, name: str):
+        cfg = tiny_config(epochs=2, compile=compiled, **NO_JITTER)
+        t = Trainer(cfg, synthetic_data, tmp_path / name, progress=False)
+        h = t.fit()
+        t.close()
+        return [x for r in h for x in (r.train["total"], r.val.get("total"))]
+
+    torch._dynamo.reset()
+    eager, compiled = run(False, "eager"), run(True, "compiled")
+    torch._dynamo.reset()
+    assert compiled == pytest.approx(eager, rel=1e-4)
+    model, _, _, _ = load_checkpoint(tmp_path / "compiled" / "checkpoints" / "last")
+    assert not any(k.startswith("_orig_mod") for k in model.state_dict())
