@@ -6,7 +6,6 @@ embedded default (simulated YuMi, object and sensors) without a file.
 """
 from __future__ import annotations
 
-import ipaddress
 from pathlib import Path
 from typing import Literal
 
@@ -120,11 +119,3 @@ class DaemonConfig(ConfigModel):
         return self
 
 
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` binds only the loopback interface (127.0.0.0/8, ::1, localhost)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False

@@ -14,7 +14,8 @@ import uvicorn
 
 from vitac.runtime.errors import ConfigError
 from vitac.server.auth import resolve_token
-from vitac.server.config import DaemonConfig, is_loopback
+from vitac.runtime.network import is_loopback
+from vitac.server.config import DaemonConfig
 from vitac.server.connections import ConnectionLimits, ensure_descriptor_budget, uvicorn_options
 from vitac.server.main import build_app
 

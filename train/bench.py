@@ -139,6 +139,36 @@ def _data_path_s(config: TrainConfig, batches: int) -> float:
     return float(np.median(times))
 
 
+def _step_gflop(case: _Case, batch: dict[str, torch.Tensor]) -> float:
+    """FLOPs of one optimiser step of ``case`` [GFLOP] (``torch.utils.flop_counter``: matmuls, convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        case.step(batch)
+    return counter.get_total_flops() / 1e9
+
+
+def _gemm_rate(config: TrainConfig, repeats: int = 10) -> float:
+    """The best fp32 GEMM rate this machine reaches on the transformer's shapes [GFLOP/s].
+
+    Shapes: the CVAE encoder's feed-forward (62·B rows × d_model × ff, both ways) and a
+    d_model² projection; with the step's FLOP count it gives the compute floor of a step.
+    """
+    p = config.policy
+    rows = (p.chunk_size + 2) * BATCH
+    best = 0.0
+    for m, k, n in ((rows, p.d_model, p.dim_feedforward), (rows, p.dim_feedforward, p.d_model),
+                    (p.dim_feedforward, rows, p.d_model), (rows, p.d_model, p.d_model)):
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        for _ in range(2):
+            a @ b
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            a @ b
+        best = max(best, 2 * m * k * n * repeats / (time.perf_counter() - t0) / 1e9)
+    return best
+
+
 def _lerobot(report: BenchReport, size: int, repeats: int, when: str, env) -> float | None:  # noqa: ANN001
     try:
         r = run_lerobot_act(env, size, BATCH, repeats)
@@ -183,6 +213,13 @@ def run(options: BenchOptions) -> BenchReport:
         if name != "before":
             report.results.append(figure(f"{name}_vs_before", medians[name] / medians["before"], "x"))
     best = max(medians, key=medians.get)
+    flops = {n: _step_gflop(cases[n], batches[0]) for n in ("before", "eager") if n in cases}
+    for n, g in flops.items():
+        report.results.append(figure(f"{n}_step_flop", g, "GFLOP"))
+    peak = _gemm_rate(cfg)
+    report.results.append(figure("gemm_peak_fp32", peak, "GFLOP/s", note="best of the model's GEMM shapes"))
+    if "eager" in flops:  # every FLOP at the best GEMM rate: what no implementation of this step beats
+        report.results.append(figure("compute_floor_eager", BATCH * peak / flops["eager"], "samples/s"))
     load_s = _data_path_s(cfg, 4 if options.quick else 16)
     report.results.append(figure("data_path_per_batch", load_s * 1e3, "ms", batch=BATCH))
     with_data = BATCH / (BATCH / medians[best] + load_s)

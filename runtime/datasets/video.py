@@ -114,13 +114,11 @@ class VideoWriter:
         self.close()
 
 
-def decode_frames(path: str | Path, start_s: float = 0.0, end_s: float = float("inf")) -> Iterator[tuple[float, np.ndarray]]:
-    """Decoded ``(time [s], RGB uint8 (H, W, 3))`` frames of the first video stream with
-    ``start_s - 1/(2 fps) <= time < end_s - 1/(2 fps)``, in presentation order (seeks to the
-    key frame at or before ``start_s``).
+def _open_video(path: str | Path) -> tuple[Any, Any]:
+    """``(container, first video stream)`` of a video file (close the container when done).
 
     Raises:
-        LeRobotFormatError: the file is missing or not a readable video.
+        LeRobotFormatError: the file is missing, unreadable, or has no video stream.
     """
     av = require_av()
     path = Path(path)
@@ -130,10 +128,23 @@ def decode_frames(path: str | Path, start_s: float = 0.0, end_s: float = float("
         container = av.open(str(path))
     except av.FFmpegError as exc:
         raise LeRobotFormatError(path, "contents", "a readable video", f"unreadable ({exc})") from None
+    if not container.streams.video:
+        container.close()
+        raise LeRobotFormatError(path, "streams", "a video stream", "none")
+    return container, container.streams.video[0]
+
+
+def decode_frames(path: str | Path, start_s: float = 0.0, end_s: float = float("inf")) -> Iterator[tuple[float, np.ndarray]]:
+    """Decoded ``(time [s], RGB uint8 (H, W, 3))`` frames of the first video stream with
+    ``start_s - 1/(2 fps) <= time < end_s - 1/(2 fps)``, in presentation order (seeks to the
+    key frame at or before ``start_s``).
+
+    Raises:
+        LeRobotFormatError: the file is missing or not a readable video.
+    """
+    av = require_av()
+    container, stream = _open_video(path)
     with container:
-        if not container.streams.video:
-            raise LeRobotFormatError(path, "streams", "a video stream", "none")
-        stream = container.streams.video[0]
         half = 0.5 / float(stream.average_rate or stream.base_rate or 30)
         if start_s > 0:
             container.seek(max(0, int((start_s - half) / stream.time_base)), stream=stream, backward=True)
@@ -154,18 +165,8 @@ def video_info(path: str | Path) -> dict[str, Any]:
     Raises:
         LeRobotFormatError: the file is missing or has no video stream.
     """
-    av = require_av()
-    path = Path(path)
-    if not path.is_file():
-        raise LeRobotFormatError(path, "file", "a video file", "missing")
-    try:
-        container = av.open(str(path))
-    except av.FFmpegError as exc:
-        raise LeRobotFormatError(path, "contents", "a readable video", f"unreadable ({exc})") from None
+    container, s = _open_video(path)
     with container:
-        if not container.streams.video:
-            raise LeRobotFormatError(path, "streams", "a video stream", "none")
-        s = container.streams.video[0]
         return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec.canonical_name,
                 "video.pix_fmt": s.pix_fmt, "video.is_depth_map": False, "video.fps": int(s.base_rate),
                 "video.channels": 3, "has_audio": bool(container.streams.audio), "frames": int(s.frames)}

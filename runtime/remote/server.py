@@ -25,7 +25,6 @@ without a token.
 from __future__ import annotations
 
 import asyncio
-import ipaddress
 import logging
 import threading
 import time
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.errors import ConfigError, InputError, VitacError, describe_array
+from vitac.runtime.network import is_loopback
 from vitac.runtime.remote.auth import token_matches
 from vitac.runtime.remote.image_codec import decode_image
 from vitac.runtime.remote.msgpack_numpy import WireFormatError, packb, unpackb
@@ -46,14 +46,6 @@ __all__ = ["PolicyServer", "is_loopback"]
 _log = logging.getLogger(__name__)
 
 
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` binds only the loopback interface (127.0.0.0/8, ::1, localhost)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class PolicyServer:

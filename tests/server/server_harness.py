@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -83,6 +86,27 @@ def running_server(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[
     """(base_url, controller) of a uvicorn server in a background thread; shut down on exit."""
     with running_app(config, token) as running:
         yield running.base, running.controller
+
+
+def spawn_daemon(port: int, episodes: Path, *extra: str) -> subprocess.Popen:
+    """``vitac serve --sim --policy expert`` as a process on ``port`` (JSON logs on its stdout)."""
+    env = dict(os.environ, VITAC_API_TOKEN=TOKEN)
+    return subprocess.Popen([sys.executable, "-m", "vitac", "serve", "--sim", "--policy", "expert", "--port", str(port),
+                             "--episodes-dir", str(episodes), "--json-logs", *extra], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def wait_healthy(client: httpx.Client, proc: subprocess.Popen, timeout: float = 90.0) -> None:
+    """Poll ``/v1/health`` until the daemon answers 200; fail if it exits or ``timeout`` [s] passes."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            if client.get("/v1/health").status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        assert proc.poll() is None and time.monotonic() < deadline, "daemon did not start"
+        time.sleep(0.1)
 
 
 def auth() -> dict[str, str]:

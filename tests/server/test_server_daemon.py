@@ -5,12 +5,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import httpx
 import numpy as np
 
-from server_harness import TOKEN, auth, free_port, wait_state
+from server_harness import TOKEN, auth, free_port, spawn_daemon, wait_healthy, wait_state
 from vitac.runtime.episode import Episode, list_episodes
 
 
@@ -18,21 +17,10 @@ def test_sigterm_mid_trace_is_a_controlled_stop_with_the_episode_intact(tmp_path
     """SIGTERM while tracing: exit 0, the run ends stopped (not faulted) and its file is complete."""
     port = free_port()
     episodes = tmp_path / "episodes"
-    env = dict(os.environ, VITAC_API_TOKEN=TOKEN)
-    proc = subprocess.Popen([sys.executable, "-m", "vitac", "serve", "--sim", "--policy", "expert", "--port", str(port),
-                             "--episodes-dir", str(episodes), "--json-logs"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = spawn_daemon(port, episodes)
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    if client.get("/v1/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert proc.poll() is None and time.monotonic() < deadline, "daemon did not start"
-                time.sleep(0.1)
+            wait_healthy(client, proc)
             assert client.post("/v1/tracing/start", json={"max_duration_s": 60}, headers=auth()).status_code == 202
             doc = wait_state(client, {"running"})
             while doc["step"] < 10:  # mid-trace: some policy steps have been taken

@@ -2,18 +2,14 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
-import subprocess
-import sys
-import time
 
 import httpx
 import numpy as np
 import pytest
 
-from server_harness import TOKEN, auth, free_port, wait_state
+from server_harness import auth, free_port, spawn_daemon, wait_healthy, wait_state
 from vitac.runtime.episode import Episode, list_episodes
 from vitac.runtime.viewer import entities as E
 from vitac.runtime.viewer.rrd_contents import read_rrd
@@ -36,21 +32,10 @@ def test_serve_rerun_save_records_the_sim_trace(tmp_path):
     """A trace through the daemon with --rerun-save: after SIGTERM the .rrd holds one row per logged
     step of the run's episode (cameras, contact, TCP), its predicted completion, and its events."""
     port, rrd, episodes = free_port(), tmp_path / "live.rrd", tmp_path / "episodes"
-    env = dict(os.environ, VITAC_API_TOKEN=TOKEN)
-    proc = subprocess.Popen([sys.executable, "-m", "vitac", "serve", "--sim", "--policy", "expert", "--port", str(port),
-                             "--episodes-dir", str(episodes), "--json-logs", "--rerun-save", str(rrd)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = spawn_daemon(port, episodes, "--rerun-save", str(rrd))
     try:
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as client:
-            deadline = time.monotonic() + 90
-            while True:
-                try:
-                    if client.get("/v1/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert proc.poll() is None and time.monotonic() < deadline, "daemon did not start"
-                time.sleep(0.1)
+            wait_healthy(client, proc)
             assert not rrd.exists()  # written when the daemon stops, never half-written under its name
             r = client.post("/v1/tracing/start", json={"max_duration_s": 1.5}, headers=auth())
             assert r.status_code == 202, r.text
