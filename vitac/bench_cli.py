@@ -31,6 +31,7 @@ BENCHES: dict[str, str] = {
     "api": "vitac.server.bench",
     "remote": "vitac.bench_remote",
     "viewer": "vitac.runtime.viewer.bench",
+    "tactile_optics": "vitac.runtime.benches.tactile_optics",
 }
 
 
@@ -53,6 +54,7 @@ ALL_OPTIONS: dict[str, dict[str, object]] = {
     "api": {},
     "remote": {"quick": True},
     "viewer": {"quick": True},
+    "tactile_optics": {"quick": True},
 }
 
 
