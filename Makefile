@@ -38,6 +38,10 @@ system-deps:
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
 	  else echo "note: chromium not installed; the dashboard test will be skipped"; fi; }
+	@ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so' || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null; \
+	  else echo "note: EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) not installed; MuJoCo rendering tests will fail"; fi; }
 
 test: $(VENV)/.installed system-deps
 	$(VENV)/bin/python -m pytest -q

@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None, help="controller settings (YAML, ControllerConfig)")
     parser.add_argument("--realtime", action="store_true", help="simulator at wall-clock time (threads)")
     parser.add_argument("--image-size", type=int, default=None, help="simulator camera size [px] (default 480)")
+    parser.add_argument("--engine", choices=["geometric", "mujoco"], default=None,
+                        help="simulator engine (default geometric; mujoco needs the 'sim' extra)")
     parser.add_argument("--threshold", type=float, default=None, help="completion threshold for this run")
     parser.add_argument("--max-duration", type=float, default=None, help="maximum duration [s]")
     parser.add_argument("--latency", type=float, default=None,
@@ -77,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         controller = build_sim_controller(args.object, model=args.model, episodes_dir=args.episodes_dir,
                                           seed=args.seed, realtime=args.realtime,
                                           config=_controller_overrides(args),
-                                          policy="expert" if args.expert else "onnx", image_size=args.image_size)
+                                          policy="expert" if args.expert else "onnx", image_size=args.image_size,
+                                          sim_overrides={"engine": args.engine} if args.engine else None)
     else:
         from vitac.runtime.config import load_config
 

@@ -35,7 +35,12 @@ def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
     from vitac.runtime.sim.expert_policy import ExpertPolicy
 
     env = plant.env
-    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp)
+    extractor = None
+    if getattr(env.config, "engine", "geometric") == "mujoco":  # GelSight shading: extract against the gel
+        from vitac.runtime.contact import ContactExtractor
+
+        extractor = ContactExtractor(reference=env.tactile_reference())
+    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, extractor=extractor)
 
     def start():
         e = plant.env

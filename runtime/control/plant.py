@@ -123,7 +123,10 @@ class SimPlant(Plant):
                 name = self.object_name
         with self.lock:
             if self.env is None or name != self.env.preset.name:
-                self.env = SimEnvironment(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
+                make = SimEnvironment
+                if getattr(self.sim_config, "engine", "geometric") == "mujoco":  # SimConfig.engine
+                    from vitac.runtime.sim.mujoco.env import MujocoEnvironment as make
+                self.env = make(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
                 self.kinematics = self.env.kinematics
                 if staged:
                     self.env.reset(seed, staged=True)

@@ -110,6 +110,11 @@ class SimConfig(ConfigModel):
 
     Robot:
         robot: servo loop settings (:class:`SimRobotConfig`).
+
+    Engine:
+        engine: ``geometric`` (the mechanism-level world of ``docs/simulator.md``, the fast
+            default) or ``mujoco`` (physics: :mod:`vitac.runtime.sim.mujoco`, the ``sim``
+            extra; ``docs/simulator-mujoco.md``).
     """
 
     p0_m: tuple[float, float, float] = (0.42, 0.10, 0.12)
@@ -153,6 +158,7 @@ class SimConfig(ConfigModel):
     camera_stamp: Literal["capture", "arrival"] = "capture"
 
     robot: SimRobotConfig = Field(default_factory=SimRobotConfig)
+    engine: Literal["geometric", "mujoco"] = "geometric"
 
     @model_validator(mode="after")
     def _valid(self) -> "SimConfig":

@@ -13,7 +13,8 @@ import numpy as np
 __all__ = ["COLLISION_KINDS", "SimTruth"]
 
 #: Collision kinds a world can report (``SimTruth.collision``).
-COLLISION_KINDS = ("gripper_gripper", "table_left", "table_right", "joint_limit")
+COLLISION_KINDS = ("gripper_gripper", "table_left", "table_right", "joint_limit",
+                   "arm_arm", "body_left", "body_right")  # the last three: MuJoCo engine contacts
 
 
 @dataclasses.dataclass(frozen=True)

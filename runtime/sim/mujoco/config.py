@@ -1,0 +1,113 @@
+"""Settings of the MuJoCo tracing engine: physics step, servo gains, grip, tactile camera, rods.
+
+Units in every name. The defaults are the engine's calibration on the bundled YuMi model
+(see ``docs/simulator-mujoco.md``); the geometry (``p_0``, start poses, cameras, pad) comes
+from :class:`~vitac.runtime.sim.sim_config.SimConfig`, shared with the geometric engine.
+"""
+from __future__ import annotations
+
+from pydantic import Field
+
+from vitac.runtime.config import ConfigModel
+
+__all__ = ["MujocoConfig", "RodPhysics", "ROD_PHYSICS", "MUJOCO_EXTRA_HINT"]
+
+#: What to install when ``mujoco`` is missing.
+MUJOCO_EXTRA_HINT = "the MuJoCo engine needs the 'sim' extra: pip install vitac-tracing[sim]"
+
+
+class RodPhysics(ConfigModel):
+    """Elastic-rod parameters of one 1D preset (MuJoCo 1D ``flexcomp``).
+
+    Attributes:
+        segments: rod segments (vertices - 1) [-].
+        young_pa: Young's modulus of the rod's bending/stretching elasticity [Pa].
+        poisson: Poisson ratio [-].
+        edge_damping: damping of the stretch constraint [N s/m].
+        elastic_damping: Rayleigh damping of the elasticity [s].
+    """
+
+    segments: int = Field(40, ge=8, le=200)
+    young_pa: float = Field(2.0e5, gt=0.0, le=5.0e7)
+    poisson: float = Field(0.3, ge=0.0, lt=0.5)
+    edge_damping: float = Field(0.001, ge=0.0)
+    elastic_damping: float = Field(0.0005, ge=0.0)
+
+
+#: Preset name -> rod physics (stiffness differs between seen and unseen objects: the rope
+#: is twisted and stiffer than the braided cable, the flat shoelace the softest).
+ROD_PHYSICS: dict[str, RodPhysics] = {
+    "shoelace": RodPhysics(young_pa=8.0e4),
+    "cable": RodPhysics(young_pa=2.0e5),
+    "rope": RodPhysics(young_pa=4.0e5),
+}
+
+
+class MujocoConfig(ConfigModel):
+    """The MuJoCo engine's own settings.
+
+    Attributes:
+        timestep_s: physics step [s]; a servo period (4 ms) is ``round(period / timestep)``
+            steps (Euler integrator: flex elasticity is explicit in MuJoCo 4).
+        joint_kp_nm_rad: position gain of each arm joint's servo [N m/rad].
+        joint_kv_nms_rad: velocity gain (with the commanded velocity as feed-forward)
+            [N m s/rad]: torque ``kp (q_cmd - q) + kv (dq_cmd - dq)``.
+        joint_armature_kgm2: reflected motor inertia added to every arm joint [kg m^2].
+        link_density_kg_m3: density of the link capsules (their mass and inertia) [kg/m^3];
+            the arms are gravity-compensated (as the ABB controller is).
+        grip_force_n: closing force of each finger pad when it squeezes [N] (~3 N per pad,
+            the feasibility study's grip that kept the cable).
+        open_force_n: largest opening force of a finger [N].
+        finger_kp_n_m: finger position gain before the force saturation [N/m].
+        finger_kv_ns_m: finger velocity gain [N s/m].
+        finger_speed_m_s: speed of each finger's ramped target [m/s] (opening speed / 2).
+        pad_half_size_m: finger pad box half extents ``(normal, along u, along v)`` [m].
+        pad_friction: finger pad friction (MuJoCo takes the larger of the pair) [-].
+        tactile_camera_behind_m: the pad's depth camera sits this far behind the gel
+            surface, inside the finger [m] (the optics' ``gel_surface_distance_m``).
+        gel_indentation_m: the finger box is rigid; the gel's compliance is modelled by
+            reading object surfaces up to this far in front of the pad face as pressed into
+            the gel (a 2 mm radius rod touching the face shows a ``2 sqrt(2 r h - h^2)``
+            = 3.2 mm wide imprint at 0.8 mm, the cable preset's imprint width) [m].
+        hold_grace_s: the right gripper still counts as holding this long after its last
+            pad contact with the object [s].
+        pinch_distance_m: the object counts as in the pinch while its centre line lies within
+            half the opening plus its radius plus this of the pad frame's plane [m].
+        settle_s: physics time run at reset with the robot at rest so the object settles [s].
+        solref_timeconst_s: contact solver time constant [s] (MuJoCo ``solref[0]``).
+        twist_armature_kgm2: armature added to each rod twist hinge (the 1D flex elasticity's
+            material-frame angles; their own inertia is ~1e-10 kg m^2 and diverges at 2 ms
+            steps) [kg m^2].
+        twist_damping_nms: damping of each twist hinge (implicit under Euler) [N m s/rad].
+        pinch_solimp: MuJoCo ``solimp`` of the pad and rod contacts. MuJoCo's soft contacts
+            are normalised by the effective mass: the penetration that carries a force ``F``
+            is ``x = F A (1 - d) / (d k)`` (``A`` ~ 1 / vertex mass, ``k ~ 1 / tc^2``), 11 mm
+            for 3 N on a 0.2 g cable vertex at the default ``d = 0.95``; ``d = 0.9999`` (the
+            most MuJoCo allows) makes it ~0.02 mm, so the pads pinch the rod instead of
+            passing through it.
+        table_friction: table Coulomb friction (MuJoCo takes the larger of a pair's, so the
+            rod slides on the table with this and in the fingers with its preset's) [-].
+    """
+
+    timestep_s: float = Field(0.001, gt=1e-4, le=0.004)
+    joint_kp_nm_rad: float = Field(4000.0, gt=0.0)
+    joint_kv_nms_rad: float = Field(120.0, ge=0.0)
+    joint_armature_kgm2: float = Field(0.5, ge=0.0)
+    link_density_kg_m3: float = Field(800.0, gt=0.0)
+    grip_force_n: float = Field(3.0, gt=0.0, le=50.0)
+    open_force_n: float = Field(10.0, gt=0.0, le=100.0)
+    finger_kp_n_m: float = Field(5000.0, gt=0.0)
+    finger_kv_ns_m: float = Field(20.0, ge=0.0)
+    finger_speed_m_s: float = Field(0.025, gt=0.0, le=1.0)
+    pad_half_size_m: tuple[float, float, float] = (0.004, 0.0125, 0.0135)
+    pad_friction: float = Field(0.1, gt=0.0, le=2.0)
+    tactile_camera_behind_m: float = Field(0.006, gt=0.003, le=0.02)
+    gel_indentation_m: float = Field(0.0008, ge=0.0, le=0.0015)
+    hold_grace_s: float = Field(0.15, ge=0.0, le=2.0)
+    pinch_distance_m: float = Field(0.002, ge=0.0, le=0.02)
+    settle_s: float = Field(0.3, ge=0.0, le=5.0)
+    solref_timeconst_s: float = Field(0.002, gt=0.0, le=0.1)
+    twist_armature_kgm2: float = Field(1e-6, ge=0.0)
+    twist_damping_nms: float = Field(1e-5, ge=0.0)
+    pinch_solimp: tuple[float, float, float, float, float] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
+    table_friction: float = Field(0.6, gt=0.0, le=2.0)

@@ -1,0 +1,61 @@
+"""Lazy import of the ``mujoco`` package (the ``sim`` extra) with an offscreen GL backend chosen first.
+
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is imported: rendering offscreen
+on a machine with no display needs ``egl`` (Mesa: Debian's ``libegl1``, ``libegl-mesa0``,
+``libgl1-mesa-dri``; ``make system-deps`` installs them) or ``osmesa`` (``libosmesa6``).
+:func:`load_mujoco` sets ``MUJOCO_GL=egl`` unless the user chose one (the backend cannot
+change after the import, so a failure to render names both fixes).
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from vitac.runtime.errors import SimError
+from vitac.runtime.sim.mujoco.config import MUJOCO_EXTRA_HINT
+
+__all__ = ["load_mujoco", "make_renderer"]
+
+_RENDERER: Any = None
+
+
+def load_mujoco() -> Any:
+    """The ``mujoco`` module.
+
+    Raises:
+        SimError: it is not installed (names the extra).
+    """
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+    except ImportError as exc:
+        raise SimError(f"{MUJOCO_EXTRA_HINT} ({exc})") from None
+    return mujoco
+
+
+def make_renderer(model: Any, height: int, width: int) -> Any:
+    """A ``mujoco.Renderer`` of ``height`` x ``width`` [px].
+
+    Raises:
+        SimError: no offscreen OpenGL context (names the packages and ``MUJOCO_GL``).
+    """
+    mujoco = load_mujoco()
+    global _RENDERER
+    if _RENDERER is None:
+        class _Renderer(mujoco.Renderer):
+            """A renderer whose context is current in its creating thread only: freed from another one
+            (garbage collection), EGL refuses to make it current; the process frees it at exit then."""
+
+            def close(self) -> None:
+                try:
+                    super().close()
+                except Exception:  # noqa: BLE001 - the EGL/OpenGL error types depend on the backend
+                    pass
+
+        _RENDERER = _Renderer
+    try:
+        return _RENDERER(model, height=int(height), width=int(width))
+    except Exception as exc:  # EGL/OSMesa failures surface as several exception types
+        raise SimError(f"MuJoCo cannot render offscreen with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}: {exc}. "
+                       f"Install libegl1 libegl-mesa0 libgl1-mesa-dri (make system-deps) or set MUJOCO_GL=osmesa "
+                       f"with libosmesa6") from None
