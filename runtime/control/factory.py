@@ -40,7 +40,10 @@ def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
         from vitac.runtime.contact import ContactExtractor
 
         extractor = ContactExtractor(reference=env.tactile_reference())
-    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, extractor=extractor)
+    from vitac.runtime.sim.expert_config import expert_config_for
+
+    config = expert_config_for(getattr(env.config, "engine", "geometric"))  # per-engine expert settings
+    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, config, extractor=extractor)
 
     def start():
         e = plant.env

@@ -1,7 +1,7 @@
 """``vitac sim``: simulator tools — collect expert demonstrations, tabulate the expert's outcomes.
 
 ``vitac sim collect --out DIR --objects shoelace,cable,towel,cloth --episodes 25 --seed 0
-[--image-size 480] [--tactile-size N] [--workers N]`` writes one labelled episode file per
+[--image-size 480] [--tactile-size N] [--workers N] [--engine geometric|mujoco]`` writes one labelled episode file per
 demonstration (30 Hz, both state spaces, actions, labels and simulator ground truth), with a
 progress bar; deterministic for a seed.
 
@@ -54,6 +54,9 @@ def _common(p: argparse.ArgumentParser, episodes: int, image_size: int) -> None:
                    help="tactile image side [px] if different from --image-size (>= 96 for contact extraction)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--engine", choices=["geometric", "mujoco"], default="geometric",
+                   help="simulator engine: geometric (fast double, default) or mujoco (physics, the 'sim' extra; "
+                        "docs/simulator-mujoco.md)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,18 +103,18 @@ def run(args: argparse.Namespace) -> int:
         paths, trials = collect(args.out, objects, args.episodes, args.seed, image_size=size,
                                 tactile_size=tactile, workers=args.workers, overwrite=args.overwrite,
                                 label=not args.no_labels, progress=progress, tactile_codec=args.tactile_codec,
-                                length_jitter=args.length_jitter)
+                                length_jitter=args.length_jitter, engine=args.engine)
         table = outcome_table(trials)
         print(f"wrote {len(paths)} episode files to {args.out}", file=sys.stderr)
         print(format_outcome_table(table))
         return 0
     trials = evaluate_expert(objects, args.episodes, args.seed, image_size=size, tactile_size=tactile,
-                             workers=args.workers, progress=progress)
+                             workers=args.workers, progress=progress, engine=args.engine)
     table = outcome_table(trials)
     if args.json:
         doc = {"table": table, "trials": [t.to_dict() for t in trials],
                "config": {"objects": objects, "episodes": args.episodes, "seed": args.seed,
-                          "image_size": size, "tactile_size": tactile}}
+                          "image_size": size, "tactile_size": tactile, "engine": args.engine}}
         print(json.dumps(doc))
     else:
         print(format_outcome_table(table))

@@ -26,7 +26,7 @@ import numpy as np
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.errors import InputError
 from vitac.runtime.evaluation.outcome import TrialResult
-from vitac.runtime.sim.expert_config import ExpertConfig
+from vitac.runtime.sim.expert_config import ExpertConfig, expert_config_for
 from vitac.runtime.sim.expert_episode import expert_parameters, run_expert_episode, shared_kinematics
 from vitac.runtime.sim.objects import ObjectPreset, get_preset
 from vitac.runtime.sim.seeds import episode_seed
@@ -71,7 +71,8 @@ def traced_preset(object_name: str, seed: int, length_jitter: float = 0.0) -> Ob
 def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size: int = 480,
                     tactile_size: int | None = None, *, index: int | None = None, base_seed: int | None = None,
                     expert_config: ExpertConfig | None = None, overwrite: bool = False, label: bool = True,
-                    filename: str | None = None, tactile_codec: str = "png", length_jitter: float = 0.0) -> Path:
+                    filename: str | None = None, tactile_codec: str = "png", length_jitter: float = 0.0,
+                    engine: str = "geometric") -> Path:
     """Simulate, record, classify and label one expert demonstration; returns the episode file.
 
     Args:
@@ -90,6 +91,8 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
             recomputable) or ``"jpeg"`` (about 10x smaller tactile frames at 480 px; the labels then
             come from the decoded JPEG frames).
         length_jitter: shorten the traced length by up to this fraction (:func:`traced_preset`).
+        engine: simulator engine, ``geometric`` or ``mujoco`` (``SimConfig.engine``); the
+            expert's defaults are that engine's (:func:`expert_config_for`).
 
     Raises:
         EpisodeError: the file exists and ``overwrite`` is false.
@@ -99,8 +102,8 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
     from vitac.runtime.labeller import label_episode
 
     preset = traced_preset(object_name, seed, length_jitter)
-    config = sim_config_for(image_size, tactile_size)
-    expert_config = expert_config if expert_config is not None else ExpertConfig()
+    config = sim_config_for(image_size, tactile_size).model_copy(update={"engine": engine})
+    expert_config = expert_config if expert_config is not None else expert_config_for(engine)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = filename or (episode_filename(object_name, index) if index is not None else f"{object_name}_s{seed}.hdf5")
@@ -140,9 +143,10 @@ def _jobs(objects: Sequence[str], episodes: int, seed: int) -> list[tuple[str, i
 
 
 def _collect_job(job: tuple) -> tuple[str, dict]:
-    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label, codec, jitter = job
+    name, index, ep_seed, base_seed, out_dir, image_size, tactile_size, overwrite, label, codec, jitter, engine = job
     path = collect_episode(name, ep_seed, out_dir, image_size, tactile_size, index=index, base_seed=base_seed,
-                           overwrite=overwrite, label=label, tactile_codec=codec, length_jitter=jitter)
+                           overwrite=overwrite, label=label, tactile_codec=codec, length_jitter=jitter,
+                           engine=engine)
     from vitac.runtime.episode import Episode
 
     with Episode.open(path) as ep:
@@ -151,8 +155,8 @@ def _collect_job(job: tuple) -> tuple[str, dict]:
 
 
 def _eval_job(job: tuple) -> dict:
-    name, index, ep_seed, image_size, tactile_size = job
-    config = sim_config_for(image_size, tactile_size)
+    name, index, ep_seed, image_size, tactile_size, engine = job
+    config = sim_config_for(image_size, tactile_size).model_copy(update={"engine": engine})
     run = run_expert_episode(name, ep_seed, config=config, record_top=False)
     return {**run.trial.to_dict(), "index": index}
 
@@ -181,8 +185,8 @@ def _map(fn, jobs: list, workers: int, progress: bool, desc: str) -> list:
 
 def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: int = 0, *, image_size: int = 480,
             tactile_size: int | None = None, workers: int = 1, overwrite: bool = False, label: bool = True,
-            progress: bool = True, tactile_codec: str = "png",
-            length_jitter: float = 0.0) -> tuple[list[Path], list[TrialResult]]:
+            progress: bool = True, tactile_codec: str = "png", length_jitter: float = 0.0,
+            engine: str = "geometric") -> tuple[list[Path], list[TrialResult]]:
     """Collect ``episodes`` demonstrations per object into ``out_dir`` (files ``<object>_<i:03d>.hdf5``).
 
     Args:
@@ -197,6 +201,7 @@ def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: in
         progress: show a tqdm progress bar (stderr).
         tactile_codec: tactile image codec (:func:`collect_episode`).
         length_jitter: shorten each traced length by up to this fraction (:func:`traced_preset`).
+        engine: simulator engine (``geometric`` or ``mujoco``).
 
     Returns:
         (episode paths, their trial results), in (object, index) order. Failed demonstrations
@@ -204,8 +209,8 @@ def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: in
         successes only.
     """
     traced_preset(objects[0] if objects else "cable", 0, length_jitter)  # a bad fraction fails before any work
-    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label, tactile_codec, length_jitter)
-            for n, i, s in _jobs(objects, episodes, seed)]
+    jobs = [(n, i, s, seed, str(out_dir), image_size, tactile_size, overwrite, label, tactile_codec, length_jitter,
+             engine) for n, i, s in _jobs(objects, episodes, seed)]
     results = _map(_collect_job, jobs, workers, progress, "collect")
     paths = [Path(p) for p, _ in results]
     trials = [TrialResult.from_dict(o) for _, o in results]
@@ -213,11 +218,14 @@ def collect(out_dir: str | Path, objects: Sequence[str], episodes: int, seed: in
 
 
 def evaluate_expert(objects: Sequence[str], episodes: int, seed: int = 0, *, image_size: int = 128,
-                    tactile_size: int | None = None, workers: int = 1, progress: bool = True) -> list[TrialResult]:
+                    tactile_size: int | None = None, workers: int = 1, progress: bool = True,
+                    engine: str = "geometric") -> list[TrialResult]:
     """Run the expert closed-loop ``episodes`` times per object (no files) and classify each trial.
+
+    ``engine``: the simulator engine (``geometric`` or ``mujoco``).
 
     The seeds are those :func:`collect` uses, so a trial here is the same episode as the
     collected file of the same (seed, object, index) and image sizes.
     """
-    jobs = [(n, i, s, image_size, tactile_size) for n, i, s in _jobs(objects, episodes, seed)]
+    jobs = [(n, i, s, image_size, tactile_size, engine) for n, i, s in _jobs(objects, episodes, seed)]
     return [TrialResult.from_dict(d) for d in _map(_eval_job, jobs, workers, progress, "expert-eval")]

@@ -14,15 +14,22 @@ teleoperation (section IV-A), at the policy rate (30 Hz) the expert:
    :data:`~vitac.runtime.sim.expert_config.MAX_TCP_SPEED_MPS`
    = 0.4 m/s, the paper's limit (section IV-A);
 4. corrects the contact offset across the object (pad ``v``, towards the finger opening)
-   with a PD law outside a dead band, ``v_lat = k_p dz(e_v) + k_d de_v/dt``, and the
+   with a PID law outside a dead band, ``v_lat = k_p dz(e_v) + k_d de_v/dt + k_i int dz(e_v) dt``
+   (``k_i = 0`` on the geometric engine; on the MuJoCo engine the hanging tail drags the rod
+   toward the fingertips at a steady fraction of the slide speed, which a human learns to
+   lead: the integral, clipped to the lateral speed limit), and the
    object's tilt in the pad with a yaw rate about the pad normal,
    ``omega = k_yaw dz(theta)`` (``dz`` the dead-zone function); both saturated;
-5. adds human-like lateral noise (an Ornstein-Uhlenbeck velocity across the object, and a
+5. keeps the right TCP at or above ``min_tcp_height_m`` and its total yaw within
+   ``max_yaw_deviation_rad`` of the start when set (the MuJoCo engine's: the centring would
+   otherwise follow a sagging object into the table, and a pad yawed far from upright turns
+   the lateral correction toward the other arm);
+6. adds human-like lateral noise (an Ornstein-Uhlenbeck velocity across the object, and a
    small yaw jitter). Gains, dead band, noise level, delays and speed are drawn per episode
    (an operator's "skill" of the day), so demonstrations are good but not ideal — offsets of
    a few mm that are corrected late: the situation the paper's centre loss (eqs. 4-5) is
    meant for;
-6. stops at the end like a teleoperator who watches the top view: it reads the simulator's
+7. stops at the end like a teleoperator who watches the top view: it reads the simulator's
    ground truth of the contact's arc position (the "human's eyes"), delayed by
    ``stop_delay`` frames and anticipating its own delay at the current speed, and stops at a
    randomised margin inside the final 5 % of the length (paper IV-D's success region). Only
@@ -137,6 +144,8 @@ class TactileServoExpert:
         self._t_last: float | None = None
         self._noise_v = 0.0
         self._prev_offset: float | None = None
+        self._offset_integral = 0.0                               # int dz(e_v) dt [m s]
+        self._yaw = 0.0                                           # yaw turned about the pad normal [rad]
         self.frame = 0
         self.stopped = False
         self.stop_time_s: float | None = None
@@ -234,6 +243,10 @@ class TactileServoExpert:
                 self._prev_offset = offset
                 error = math.copysign(max(abs(offset) - self.centre_deadband, 0.0), offset)
                 lateral = self.centre_gain * error + c.centre_damping_s * d_offset
+                if c.centre_integral_per_s2 > 0:
+                    limit = c.max_lateral_speed_mps / c.centre_integral_per_s2
+                    self._offset_integral = float(np.clip(self._offset_integral + error * dt, -limit, limit))
+                    lateral += c.centre_integral_per_s2 * self._offset_integral
                 lateral = float(np.clip(lateral, -c.max_lateral_speed_mps, c.max_lateral_speed_mps))
                 tilt_error = math.copysign(max(abs(tilt) - c.yaw_deadband_rad, 0.0), tilt)
                 yaw_rate = float(np.clip(self.yaw_gain * tilt_error, -c.max_yaw_rate_rad_s, c.max_yaw_rate_rad_s))
@@ -244,6 +257,10 @@ class TactileServoExpert:
             a = math.exp(-dt / c.lateral_noise_tau_s)
             self._noise_v = a * self._noise_v + self.lateral_noise * math.sqrt(1 - a * a) * self.rng.standard_normal()
             yaw_rate += c.yaw_noise_rad_s * float(self.rng.standard_normal())
+            if c.max_yaw_deviation_rad is not None and dt > 0:  # keep the gripper near its start attitude
+                lim = c.max_yaw_deviation_rad
+                yaw_rate = float(np.clip(yaw_rate, (-lim - self._yaw) / dt, (lim - self._yaw) / dt))
+            self._yaw += yaw_rate * dt
             velocity = speed * direction + (lateral + self._noise_v) * v_axis
             norm = float(np.linalg.norm(velocity))
             if norm > MAX_TCP_SPEED_MPS:
@@ -251,6 +268,10 @@ class TactileServoExpert:
             self.speed = speed
             new = right.copy()
             new[:3, 3] = right[:3, 3] + velocity * dt
+            if c.min_tcp_height_m is not None and new[2, 3] < c.min_tcp_height_m:
+                # an operator keeps the fingers off the table: no target below the floor
+                new[2, 3] = max(right[2, 3], c.min_tcp_height_m)
+                velocity = (new[:3, 3] - right[:3, 3]) / dt if dt > 0 else np.zeros(3)
             new[:3, :3] = rotation_about_axis(normal, yaw_rate * dt) @ r_tcp
             self.targets["right"] = new
         else:

@@ -4,8 +4,9 @@ from __future__ import annotations
 from pydantic import Field, model_validator
 
 from vitac.runtime.config import ConfigModel
+from vitac.runtime.errors import ConfigError
 
-__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig"]
+__all__ = ["MAX_TCP_SPEED_MPS", "ExpertConfig", "ENGINE_EXPERT_OVERRIDES", "expert_config_for"]
 
 #: The paper's end-effector speed limit [m/s] (section IV-A: 400 mm/s).
 MAX_TCP_SPEED_MPS = 0.4
@@ -22,6 +23,8 @@ class ExpertConfig(ConfigModel):
         ramp_s: time to accelerate from rest at the start [s].
         centre_gain_per_s: (min, max) range of ``k_p`` of the offset correction [1/s].
         centre_damping_s: ``k_d`` of the offset correction [s].
+        centre_integral_per_s2: ``k_i`` of the offset correction [1/s^2] (0: PD, the geometric
+            engine's; the integral is clipped so ``k_i int e`` stays within ``max_lateral_speed_mps``).
         centre_deadband_m: (min, max) range of the offset a human does not bother to correct [m].
         max_lateral_speed_mps: saturation of the correction speed [m/s].
         yaw_gain_per_s: (min, max) range of ``k_yaw`` of the tilt correction [1/s].
@@ -38,6 +41,10 @@ class ExpertConfig(ConfigModel):
         final_fraction: the terminal fraction of the length that counts as the end (0.05).
         no_contact_speed_factor: speed multiplier while the tactile image shows no contact.
         hold_s: time the expert keeps recording, stationary, after its stop [s].
+        min_tcp_height_m: lowest right-TCP height the expert commands, world ``z`` [m]
+            (None: no floor, the geometric engine's).
+        max_yaw_deviation_rad: largest total yaw about the pad normal from the start attitude
+            the expert commands [rad] (None: unbounded, the geometric engine's).
     """
 
     fps: float = Field(30.0, gt=0)
@@ -47,6 +54,7 @@ class ExpertConfig(ConfigModel):
     ramp_s: float = Field(0.4, ge=0)
     centre_gain_per_s: tuple[float, float] = (2.0, 4.0)
     centre_damping_s: float = Field(0.05, ge=0)
+    centre_integral_per_s2: float = Field(0.0, ge=0)
     centre_deadband_m: tuple[float, float] = (0.0005, 0.002)
     max_lateral_speed_mps: float = Field(0.03, gt=0)
     yaw_gain_per_s: tuple[float, float] = (1.0, 2.0)
@@ -61,6 +69,8 @@ class ExpertConfig(ConfigModel):
     final_fraction: float = Field(0.05, gt=0, lt=1)
     no_contact_speed_factor: float = Field(0.3, ge=0, le=1)
     hold_s: float = Field(0.5, ge=0)
+    min_tcp_height_m: float | None = Field(None, ge=0)
+    max_yaw_deviation_rad: float | None = Field(None, gt=0)
 
     @model_validator(mode="after")
     def _ranges(self) -> "ExpertConfig":
@@ -76,3 +86,29 @@ class ExpertConfig(ConfigModel):
             raise ValueError(f"stop_margin_fraction {self.stop_margin_fraction} must lie inside final_fraction "
                              f"{self.final_fraction}")
         return self
+
+
+#: Expert settings that differ per simulator engine (field -> value over :class:`ExpertConfig`'s
+#: defaults, which are the geometric engine's). The MuJoCo figures and why: docs/simulator-mujoco.md.
+ENGINE_EXPERT_OVERRIDES: dict[str, dict] = {
+    "geometric": {},
+    # the hanging tail drags the rod toward the fingertips at ~0.5 mm of offset per mm slid,
+    # whatever the speed: slide slower and start gently, react faster, centre harder with an
+    # integral that leads the steady drift (measured in docs/simulator-mujoco.md)
+    "mujoco": {"speed_mps": (0.02, 0.03), "ramp_s": 1.0, "centre_gain_per_s": (6.0, 8.0),
+               "centre_integral_per_s2": 15.0, "max_lateral_speed_mps": 0.06, "reaction_delay_s": (0.05, 0.08),
+               "centre_deadband_m": (0.0, 0.0005), "min_tcp_height_m": 0.05,
+               "max_yaw_deviation_rad": 0.35},
+}
+
+
+def expert_config_for(engine: str = "geometric", **overrides) -> ExpertConfig:
+    """The expert's configuration on simulator ``engine`` (``geometric`` or ``mujoco``), plus ``overrides``.
+
+    Raises:
+        ConfigError: an unknown engine (names the known ones).
+        pydantic.ValidationError: an invalid field value.
+    """
+    if engine not in ENGINE_EXPERT_OVERRIDES:
+        raise ConfigError("engine", engine, f"one of {sorted(ENGINE_EXPERT_OVERRIDES)}")
+    return ExpertConfig(**{**ENGINE_EXPERT_OVERRIDES[engine], **overrides})

@@ -1,7 +1,12 @@
 """One closed-loop expert episode on the simulator: the 30 Hz loop, its recording and its outcome.
 
-One episode (:func:`run_expert_episode`): a :class:`~vitac.runtime.sim.env.SimEnvironment`
-at its servo rate (250 Hz), and every 1/30 s:
+One episode (:func:`run_expert_episode`): the environment of the engine the
+:class:`~vitac.runtime.sim.sim_config.SimConfig` names (:func:`make_environment`: the geometric
+:class:`~vitac.runtime.sim.env.SimEnvironment` or the physics engine's
+:class:`~vitac.runtime.sim.mujoco.env.MujocoEnvironment`, the switch
+:class:`~vitac.runtime.control.plant.SimPlant` uses) at its servo rate (250 Hz), with the
+expert settings of that engine (:func:`~vitac.runtime.sim.expert_config.expert_config_for`),
+and every 1/30 s:
 
 0. the untouched gel's tactile frame is the contact extractor's reference (as a real
    station captures it before grasping) and is stored in the file
@@ -49,14 +54,14 @@ from vitac.runtime.evaluation.outcome import TrialResult, evaluate_trial
 from vitac.runtime.kinematics import YumiKinematics
 from vitac.runtime.sim.env import SimEnvironment
 from vitac.runtime.sim.expert import TactileServoExpert
-from vitac.runtime.sim.expert_config import ExpertConfig
+from vitac.runtime.sim.expert_config import ExpertConfig, expert_config_for
 from vitac.runtime.sim.objects import ObjectPreset
 from vitac.runtime.sim.seeds import expert_seed
 from vitac.runtime.sim.sim_config import SimConfig
 from vitac.runtime.spaces import cartesian_vector, joint_vector
 from vitac.runtime.tactile import TactilePad
 
-__all__ = ["EpisodeRun", "run_expert_episode", "expert_parameters", "shared_kinematics"]
+__all__ = ["EpisodeRun", "run_expert_episode", "expert_parameters", "shared_kinematics", "make_environment"]
 
 #: Extra time past the slowest expected trace before a run counts as stalled [s].
 _TIMEOUT_MARGIN_S = 5.0
@@ -70,6 +75,20 @@ def shared_kinematics() -> YumiKinematics:
     if _KINEMATICS is None:
         _KINEMATICS = YumiKinematics()
     return _KINEMATICS
+
+
+def make_environment(object_name: str | ObjectPreset, seed: int, config: SimConfig,
+                     kinematics: YumiKinematics) -> Any:
+    """The environment of the engine ``config.engine`` names (``geometric`` or ``mujoco``).
+
+    Raises:
+        SimError: the MuJoCo engine without its extra (names it), an unknown object, IK failure.
+    """
+    if config.engine == "mujoco":
+        from vitac.runtime.sim.mujoco.env import MujocoEnvironment
+
+        return MujocoEnvironment(object_name, seed, config, kinematics)
+    return SimEnvironment(object_name, seed, config, kinematics)
 
 
 @dataclasses.dataclass
@@ -89,7 +108,7 @@ class EpisodeRun:
     path: Path | None = None
 
 
-def _interpolate_and_step(env: SimEnvironment, q_from: np.ndarray, q_to: np.ndarray, t_end: float) -> None:
+def _interpolate_and_step(env: Any, q_from: np.ndarray, q_to: np.ndarray, t_end: float) -> None:
     """Stream joint targets linearly from ``q_from`` to ``q_to`` at the servo rate until ``t_end`` [s]."""
     period = env.servo_period
     n = max(1, int(math.ceil((t_end - env.time_s) / period - 1e-6)))
@@ -108,8 +127,8 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
     Args:
         object_name: object preset.
         seed: the episode seed (simulator layout and noise; the expert's draws derive from it).
-        config: simulator configuration (image sizes).
-        expert_config: expert parameters.
+        config: simulator configuration (image sizes, ``engine``).
+        expert_config: expert parameters (default: the engine's, :func:`expert_config_for`).
         writer: an open :class:`~vitac.runtime.episode.EpisodeWriter` to record into, or None.
         record_top: render the top camera (needed when recording; the expert does not use it).
         max_duration_s: time limit [s]; default ``(L - s_0) / min speed + 5 s``.
@@ -120,9 +139,9 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
         :class:`EpisodeRun` (the writer is left open; the caller stores the outcome and closes).
     """
     config = config if config is not None else SimConfig()
-    expert_config = expert_config if expert_config is not None else ExpertConfig()
+    expert_config = expert_config if expert_config is not None else expert_config_for(config.engine)
     kin = kinematics if kinematics is not None else shared_kinematics()
-    env = SimEnvironment(object_name, seed, config, kin)
+    env = make_environment(object_name, seed, config, kin)
     preset = env.preset
     reference = env.tactile_reference()           # the untouched gel, as a teleoperation station captures it
     extractor = ContactExtractor(reference=reference)

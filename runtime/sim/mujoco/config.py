@@ -34,12 +34,15 @@ class RodPhysics(ConfigModel):
     elastic_damping: float = Field(0.0005, ge=0.0)
 
 
-#: Preset name -> rod physics (stiffness differs between seen and unseen objects: the rope
-#: is twisted and stiffer than the braided cable, the flat shoelace the softest).
+#: Preset name -> rod physics (stiffness differs between seen and unseen objects: the unseen
+#: rope, 6 mm thick, is the stiffest in bending, ``EI = E pi r^4 / 4`` = 9.5e-6 N m^2 against
+#: the cable's 2.5e-6 and the flat shoelace's 2.5e-8). The rope's modulus was 4e5 Pa (EI
+#: 2.5e-5 N m^2): the explicit (Euler, 1 ms) elasticity diverged within 0.2 s of the start on
+#: seeds 0 and 1 (rod vertices metres away); 1.5e5 Pa holds still and traces.
 ROD_PHYSICS: dict[str, RodPhysics] = {
     "shoelace": RodPhysics(young_pa=8.0e4),
     "cable": RodPhysics(young_pa=2.0e5),
-    "rope": RodPhysics(young_pa=4.0e5),
+    "rope": RodPhysics(young_pa=1.5e5),
 }
 
 

@@ -7,11 +7,13 @@ frame, the contacts and the gripper openings, and keeps the grasp state:
   over the polyline), in pad coordinates ``(a, b, n)`` along ``(e_u, e_v, e_n)``; it is in the
   pinch while ``|a| <= w/2``, ``|b| <= h/2`` (the sensing region) and ``|n| <= opening/2 + r +
   pinch_distance_m``. Its arc length ``s = (i + t) ds`` (vertex ``i``, fraction ``t`` of the
-  segment) is the truth's ``arc_length_m``.
+  segment) is the truth's ``arc_length_m``. While holding, the search is limited to the
+  polyline within half the pad width + 15 mm of the arc held so far: material cannot jump
+  through the pinch, and a fold of the heap passing near the pad is not the contact.
 - **holding**: both right pads touched the object (a pinch) within the last
   ``hold_grace_s`` and the contact is in the sensing region. When it stops: **over-traced** if the free end had reached the pad (the
-  contact was within one segment of ``L``, or the end vertex lies at ``a <= w/2``, i.e. on the
-  pad's side of its leading edge), else **dropped**. Opening the left gripper wider than
+  contact was within one segment of ``L``, or the end vertex lies inside the sensing region's
+  rectangle, ``|a| <= w/2`` and ``|b| <= h/2``), else **dropped**. Opening the left gripper wider than
   the object's thickness plus ``grip_clearance_m`` releases the end: dropped.
 - **collision**: the first contact between a robot geom and the table (``table_left``/
   ``table_right``), the torso (``body_left``/``body_right``), the other arm
@@ -33,6 +35,10 @@ from vitac.runtime.sim.sim_config import SimConfig
 from vitac.runtime.sim.truth import SimTruth
 
 __all__ = ["RodTruthTracker", "closest_on_polyline"]
+
+#: How far past the sensing region's half width the contact is searched around the arc held
+#: so far [m] (the rod slides < 2 mm per servo period at the 0.4 m/s limit).
+_ARC_WINDOW_M = 0.015
 
 
 def closest_on_polyline(points: np.ndarray, x: np.ndarray) -> tuple[int, float, np.ndarray]:
@@ -130,7 +136,19 @@ class RodTruthTracker:
             self.report_collision("gripper_gripper", f"grippers {dist * 1e3:.1f} mm apart "
                                   f"(< {sim.gripper_distance_min_m * 1e3:.1f} mm)")
         origin, rot = pad_to_world[:3, 3], pad_to_world[:3, :3]
-        i, frac, p = closest_on_polyline(rod_points, origin)
+        lo = 0
+        if self.holding and not self.staged:
+            # material cannot jump through the pinch: search near the arc held so far, so a fold
+            # of the heap passing near the pad is not taken for the contact
+            window = 0.5 * sim.pad.width_m + _ARC_WINDOW_M
+            lo = max(0, int(math.floor((self.arc_m - window) / spec.spacing_m)))
+            hi = min(len(rod_points), int(math.ceil((self.arc_m + window) / spec.spacing_m)) + 2)
+            rod_window = rod_points[lo:hi] if hi - lo >= 2 else rod_points
+            lo = lo if hi - lo >= 2 else 0
+        else:
+            rod_window = rod_points
+        i, frac, p = closest_on_polyline(rod_window, origin)
+        i += lo
         a, b, n = rot.T @ (p - origin)
         tangent = rod_points[i + 1] - rod_points[i]
         tu, tv = float(tangent @ rot[:, 0]), float(tangent @ rot[:, 1])
@@ -155,8 +173,9 @@ class RodTruthTracker:
             self.last_contact_s = t
             self.arc_m = s
         elif t - self.last_contact_s > self.engine.hold_grace_s:
-            end_a = float((rod_points[-1] - origin) @ rot[:, 0])
-            passed = self.arc_m >= spec.preset.length_m - spec.spacing_m or end_a <= half_w
+            end = rot.T @ (rod_points[-1] - origin)   # the free end in pad coordinates
+            end_in_pad = abs(end[0]) <= half_w and abs(end[1]) <= half_h
+            passed = self.arc_m >= spec.preset.length_m - spec.spacing_m or end_in_pad
             why = ("free end passed through the fingers" if passed else
                    f"object left the pinch (no pad contact for {t - self.last_contact_s:.2f} s; "
                    f"offset {b * 1e3:.1f} mm, normal {n * 1e3:.1f} mm)")
