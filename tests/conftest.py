@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# MuJoCo picks its GL backend when first imported: offscreen EGL, whichever test imports it first.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 REPO = Path(__file__).resolve().parents[1]
 
 #: Prepended to code run by :func:`run_without_torch`: importing torch or another part fails.

@@ -142,7 +142,7 @@ class MujocoEnvironment:
         """(N, 3) the traced polyline now: rod vertices, or the cloth's hem from ``p_0`` [m]."""
         if self.cloth is None:
             return self.data.flexvert_xpos[self._flex_vert_slice()]
-        from vitac.runtime.sim.mujoco.cloth import hem_points
+        from vitac.runtime.sim.mujoco.cloth_state import hem_points
 
         return hem_points(self.model, self.data, self.cloth.name)
 

@@ -11,6 +11,7 @@ mujoco = pytest.importorskip("mujoco")
 from vitac.runtime.errors import InputError, SimError  # noqa: E402
 from vitac.runtime.sim.layout import sample_layout  # noqa: E402
 from vitac.runtime.sim.mujoco import cloth as C  # noqa: E402
+from vitac.runtime.sim.mujoco import cloth_state as S  # noqa: E402
 from vitac.runtime.sim.objects import get_preset  # noqa: E402
 from vitac.runtime.sim.sim_config import SimConfig  # noqa: E402
 
@@ -146,7 +147,7 @@ def test_fragment_compiles_in_a_minimal_scene_and_as_an_include():
     layout = _layout("towel", 0)
     m = mujoco.MjModel.from_xml_string(_scene(spec, layout))
     assert m.nflex == 3 and m.neq == 3  # fabric, hem, band; two edge constraints and the held corner
-    assert len(C.hem_body_ids(m)) == spec.n_along
+    assert len(S.hem_body_ids(m)) == spec.n_along
     top = '<mujoco><worldbody><geom type="plane" size="1 1 .1"/></worldbody><include file="cloth.xml"/></mujoco>'
     m2 = mujoco.MjModel.from_xml_string(top, {"cloth.xml": C.cloth_mjcf(spec, layout).encode()})
     assert m2.nflex == 3 and m2.body("cloth_0").jntnum == 0  # no held body: the corner is pinned at p_0
@@ -163,7 +164,7 @@ def test_cloth_settles_on_the_table_without_exploding():
         layout = _layout(name, 3)
         m, d = _build(spec, layout, fingers=False)
         C.settle(m, d, 0.6)
-        pts = C.cloth_points(m, d)
+        pts = S.cloth_points(m, d)
         assert np.isfinite(pts).all() and np.isfinite(d.qvel).all()
         assert pts[:, 2].min() > spec.table_z_m - 0.004
         assert np.quantile(pts[:, 2], 0.05) > spec.table_z_m - 0.001
@@ -178,19 +179,19 @@ def test_hem_points_are_ordered_and_their_arc_length_is_the_presets():
     layout = _layout("cloth", 5)
     m, d = _build(spec, layout, fingers=False)
     C.settle(m, d, 0.5)
-    h = C.hem_points(m, d)
+    h = S.hem_points(m, d)
     assert h.shape == (spec.n_along, 3)
     assert np.linalg.norm(h[0] - layout.p0) < 0.01
-    np.testing.assert_allclose(C.hem_free_end(m, d), h[-1])
-    assert C.hem_length(m, d) == pytest.approx(spec.length_m, rel=0.03)
-    arc = C.hem_rest_arc(m)
+    np.testing.assert_allclose(S.hem_free_end(m, d), h[-1])
+    assert S.hem_length(m, d) == pytest.approx(spec.length_m, rel=0.03)
+    arc = S.hem_rest_arc(m)
     assert np.all(np.diff(arc) > 0) and arc[-1] == pytest.approx(spec.length_m, rel=1e-4)
-    assert C.hem_arc_length(m, d, h[0]) == pytest.approx(0.0, abs=1e-9)
-    assert C.hem_arc_length(m, d, h[-1]) == pytest.approx(spec.length_m, rel=1e-4)
+    assert S.hem_arc_length(m, d, h[0]) == pytest.approx(0.0, abs=1e-9)
+    assert S.hem_arc_length(m, d, h[-1]) == pytest.approx(spec.length_m, rel=1e-4)
     mid = 0.5 * (h[4] + h[5])
-    assert C.hem_arc_length(m, d, mid) == pytest.approx(0.5 * (arc[4] + arc[5]), abs=0.002)
+    assert S.hem_arc_length(m, d, mid) == pytest.approx(0.5 * (arc[4] + arc[5]), abs=0.002)
     with pytest.raises(InputError):
-        C.hem_arc_length(m, d, np.array([np.nan, 0, 0]))
+        S.hem_arc_length(m, d, np.array([np.nan, 0, 0]))
 
 
 def test_pulling_the_held_end_makes_the_cloth_follow():
@@ -199,15 +200,15 @@ def test_pulling_the_held_end_makes_the_cloth_follow():
     layout = _layout("towel", 2)
     m, d = _build(spec, layout, fingers=False)
     C.settle(m, d, 0.3)
-    before = C.hem_points(m, d)
+    before = S.hem_points(m, d)
     for k in range(300):  # 0.6 s: ramp to +0.15 m in 0.4 s, hold
         d.actuator(2).ctrl[0] = 0.15 * min(1.0, (k + 1) / 200)
         mujoco.mj_step(m, d)
-    after = C.hem_points(m, d)
+    after = S.hem_points(m, d)
     assert np.linalg.norm(after[0] - d.body("left_tcp").xpos) < 0.003
     assert after[0, 2] - before[0, 2] > 0.12
     assert after[:4, 2].mean() - before[:4, 2].mean() > 0.08
-    assert np.isfinite(C.cloth_points(m, d)).all()
+    assert np.isfinite(S.cloth_points(m, d)).all()
 
 
 def test_pinched_hem_keeps_contact_while_sliding_and_loses_it_when_released():
@@ -221,10 +222,10 @@ def test_pinched_hem_keeps_contact_while_sliding_and_loses_it_when_released():
     C.settle(m, d, 0.3)
     assert _pad_contacts(m, d) > 0
     assert _pad_force_n(m, d) > 2 * 0.8 * GRIP_N  # both pads, each about the grip force
-    arc0 = C.hem_arc_length(m, d, d.body("grip").xpos)
+    arc0 = S.hem_arc_length(m, d, d.body("grip").xpos)
     touch, pinched = _slide(m, d, layout.direction, 0.05, 1.0, sample_every=5)
     assert touch.mean() > 0.9 and pinched.mean() > 0.6
-    arc1 = C.hem_arc_length(m, d, d.body("grip").xpos)
+    arc1 = S.hem_arc_length(m, d, d.body("grip").xpos)
     assert arc1 - arc0 > 0.01  # the fingers moved along the hem (traced), not only with it
     _grip(d, -2.0)
     C.settle(m, d, 0.1)
@@ -244,10 +245,10 @@ def _dragged_m(friction: float) -> float:
     m, d = _build(spec, layout, held_kp=100.0)
     _grip(d, GRIP_N)
     C.settle(m, d, 0.3)
-    before = C.hem_points(m, d)[0]
+    before = S.hem_points(m, d)[0]
     touch, _ = _slide(m, d, layout.direction, 0.1, 0.6)
     assert touch.mean() > 0.9  # in the fingers throughout
-    return float((C.hem_points(m, d)[0] - before) @ np.asarray(layout.direction))
+    return float((S.hem_points(m, d)[0] - before) @ np.asarray(layout.direction))
 
 
 def test_higher_friction_drags_more_cloth_along():
@@ -273,7 +274,7 @@ def test_seeded_layout_is_deterministic_and_differs_across_seeds():
     for _ in range(2):
         m, d = _build(spec, _layout("napkin", 7), seed=7, fingers=False)
         C.settle(m, d, 0.2)
-        settled.append(C.cloth_points(m, d))
+        settled.append(S.cloth_points(m, d))
     np.testing.assert_array_equal(settled[0], settled[1])
 
 
