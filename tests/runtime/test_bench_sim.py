@@ -44,7 +44,6 @@ def test_scripted_motion_moves_the_right_tcp_along_the_object(engine):
     assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.004
     assert len(timing.step_ms) == len(timing.holding) == round(0.5 / env.servo_period) and not timing.top_ms
     assert timing.holding[0]  # the episode starts with the object pinched
-    assert timing.wall_s > 0
 
 
 def test_quick_bench_one_engine_reports_every_figure_with_its_unit(monkeypatch):

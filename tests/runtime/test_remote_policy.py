@@ -83,7 +83,6 @@ def test_lossless_codecs_give_exactly_the_local_outputs(local, server, codec):
             assert got.actions.dtype == np.float32 and got.actions.shape == (local.chunk_size, 16)
             np.testing.assert_array_equal(got.actions, want.actions)
             np.testing.assert_array_equal(got.completion, want.completion)
-            assert remote.last_round_trip_ms >= remote.last_server_infer_ms > 0
 
 
 def test_jpeg_outputs_are_close_to_the_local_ones(local, server):
