@@ -27,8 +27,9 @@ import select
 import struct
 import threading
 import time
-import tty
 from collections.abc import Iterable
+
+from vitac.runtime.teleop.pty_device import PtyDevice
 
 __all__ = ["FakeDynamixelBus", "dynamixel_crc16", "stuff", "unstuff", "build_packet",
            "ADDR_MODEL_NUMBER", "ADDR_RETURN_DELAY_TIME", "ADDR_TORQUE_ENABLE", "ADDR_PRESENT_VELOCITY",
@@ -97,7 +98,7 @@ def build_packet(servo_id: int, body: bytes) -> bytes:
     return head + stuffed + struct.pack("<H", crc)
 
 
-class FakeDynamixelBus:
+class FakeDynamixelBus(PtyDevice):
     """X-series servos answering on a pseudo-terminal (module docstring).
 
     Args:
@@ -127,12 +128,7 @@ class FakeDynamixelBus:
         self._drop, self._corrupt = 0, 0
         self.baud = baud
         self.instructions: list[tuple[int, int]] = []
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        self.path = os.ttyname(self._slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="fake-dynamixel", daemon=True)
-        self._thread.start()
+        self._start_pty("fake-dynamixel", self._serve)
 
     # ---- test controls -------------------------------------------------------------------
     def set_position_ticks(self, servo_id: int, ticks: int) -> None:
@@ -173,21 +169,6 @@ class FakeDynamixelBus:
         """Send the next ``count`` status packets with a wrong CRC."""
         with self._lock:
             self._corrupt += count
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "FakeDynamixelBus":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ---- the bus -------------------------------------------------------------------------
     def _serve(self) -> None:

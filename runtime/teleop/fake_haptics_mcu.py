@@ -11,8 +11,8 @@ import os
 import select
 import threading
 import time
-import tty
 
+from vitac.runtime.teleop.pty_device import PtyDevice
 from vitac.runtime.teleop.serial_haptics import (
     ACK_START, COMMAND_SIZE, COMMAND_START, DEVICE_TIMEOUT_S, crc8)
 
@@ -31,7 +31,7 @@ def pattern_on(pattern: int, t_ms: int) -> bool:
     return False
 
 
-class FakeHapticsMcu:
+class FakeHapticsMcu(PtyDevice):
     """The sketch on a pty (module docstring).
 
     Args:
@@ -56,12 +56,7 @@ class FakeHapticsMcu:
         self._timeout_flag = False
         self._lock = threading.Lock()
         self._received = threading.Condition(self._lock)
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        self.path = os.ttyname(self._slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="fake-haptics-mcu", daemon=True)
-        self._thread.start()
+        self._start_pty("fake-haptics-mcu", self._run)
 
     def wait_commands(self, count: int, timeout_s: float = 2.0) -> bool:
         """Wait until ``count`` valid commands arrived in all; False on timeout [s]."""
@@ -76,21 +71,6 @@ class FakeHapticsMcu:
         """PWM duty (0-255) of motor ``arm`` (0 left, 1 right) at ``t_ms`` [ms]."""
         with self._lock:
             return self.intensity[arm] if pattern_on(self.pattern[arm], t_ms) else 0
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> "FakeHapticsMcu":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _run(self) -> None:
         buf = bytearray()
