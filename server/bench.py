@@ -13,17 +13,16 @@ source addresses so the per-client caps (default config) are not what is measure
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from typing import Any
 
 import numpy as np
-import uvicorn
 
 from vitac.runtime.bench import BenchOptions, BenchReport, figure, summarise
 
@@ -131,7 +130,7 @@ def run(options: BenchOptions) -> BenchReport:
 
     from vitac.runtime.control import TraceParams
     from vitac.server.connections import ConnectionLimits, ensure_descriptor_budget
-    from vitac.server.daemon import SWITCH_INTERVAL_S, uvicorn_config
+    from vitac.server.daemon import SWITCH_INTERVAL_S, serving_in_thread
 
     sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the daemon does
     seconds = 4.0 if options.quick else 12.0
@@ -148,11 +147,8 @@ def run(options: BenchOptions) -> BenchReport:
     ensure_descriptor_budget(2 * (cap + cap // 2))  # both ends of every idle peer live in this process
     app = build_app(controller, config, token)
     limits = ConnectionLimits(cap, config.api.header_timeout_s)
-    server = uvicorn.Server(uvicorn_config(app, config, limits, host="127.0.0.1"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.01)
+    serving = contextlib.ExitStack()
+    serving.enter_context(serving_in_thread(app, config, limits, name="vitac-bench-api", host="127.0.0.1"))
     floods, streams = [], {}
     try:
         quiet, _ = _trace(controller, seconds, None)
@@ -175,10 +171,7 @@ def run(options: BenchOptions) -> BenchReport:
             controller.stop()
             controller.wait(30)
     finally:
-        app.state.shutting_down.set()
-        server.should_exit = True
-        thread.join(10)
-        app.state.view_hub.close()
+        serving.close()
         controller.close()
     ok = [x for x in lat if x >= 0]
     nominal_ms = 4.0

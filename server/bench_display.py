@@ -19,9 +19,9 @@ own refresh. :func:`display_latency` runs all of it on the real-time simulator.
 """
 from __future__ import annotations
 
+import contextlib
 import socket
 import tempfile
-import threading
 import time
 from typing import Any, Callable
 
@@ -230,13 +230,11 @@ def display_latency(seconds: float = 6.0, views: tuple[str, ...] = ("top", "tact
         with each summary as :func:`latency_summary` (every part the viewer got); the client's also
         has ``unstamped`` parts and ``new_frames``: the summary over each capture's first part.
     """
-    import uvicorn
-
     from vitac.runtime.config import build_config
     from vitac.runtime.control import TraceParams, build_sim_controller
     from vitac.server.config import DaemonConfig
     from vitac.server.connections import ConnectionLimits
-    from vitac.server.daemon import uvicorn_config
+    from vitac.server.daemon import serving_in_thread
     from vitac.server.main import build_app
 
     token = "bench-token-0123456789abcdef"
@@ -249,14 +247,8 @@ def display_latency(seconds: float = 6.0, views: tuple[str, ...] = ("top", "tact
     config = build_config(DaemonConfig, {"api": {"port": port, "token": token, "stream_fps": stream_fps}})
     app = build_app(controller, config, token)
     limits = ConnectionLimits(config.api.max_connections, config.api.header_timeout_s)
-    server = uvicorn.Server(uvicorn_config(app, config, limits, host="127.0.0.1"))
-    thread = threading.Thread(target=server.run, daemon=True, name="vitac-bench-display")
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start for the display bench")
-        time.sleep(0.01)
+    serving = contextlib.ExitStack()
+    serving.enter_context(serving_in_thread(app, config, limits, name="vitac-bench-display", host="127.0.0.1"))
     found: dict[str, dict[str, Any]] = {"client": {}, "browser": {}}
     base = f"http://127.0.0.1:{port}"
     viewers = ("client", "browser") if browser_evaluate is not None else ("client",)
@@ -282,10 +274,7 @@ def display_latency(seconds: float = 6.0, views: tuple[str, ...] = ("top", "tact
                     controller.stop()
                     controller.wait(30)
     finally:
-        app.state.shutting_down.set()
-        server.should_exit = True
-        thread.join(10)
-        app.state.view_hub.close()
+        serving.close()
         controller.close()
     out: dict[str, Any] = {"client": found["client"],
                            "config": {"seconds_per_view": seconds, "stream_fps": stream_fps, "image_size": image_size,

@@ -5,16 +5,19 @@ stop (decelerate to rest, grasp held), the episode file is closed, then the proc
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
 import threading
+import time
+from collections.abc import Iterator
 from typing import Any
 
 import uvicorn
 
 from vitac.runtime.errors import ConfigError
-from vitac.server.auth import resolve_token
 from vitac.runtime.network import is_loopback
+from vitac.server.auth import resolve_token
 from vitac.server.config import DaemonConfig
 from vitac.server.connections import ConnectionLimits, ensure_descriptor_budget, uvicorn_options
 from vitac.server.main import build_app
@@ -84,6 +87,35 @@ def uvicorn_config(app: Any, config: DaemonConfig, limits: ConnectionLimits, **o
                                    lifespan="off", **uvicorn_options(config.api, limits))
     options.update(overrides)
     return uvicorn.Config(app, **options)
+
+
+@contextlib.contextmanager
+def serving_in_thread(app: Any, config: DaemonConfig, limits: ConnectionLimits, name: str = "vitac-uvicorn",
+                      start_timeout_s: float = 20.0, **overrides: Any) -> Iterator[uvicorn.Server]:
+    """``app`` served by uvicorn (configured as :func:`serve` does) on a background thread.
+
+    For the benches and tests that need the daemon's HTTP side in-process. On exit it shuts
+    down as the daemon does (streams told first, then the server, then the view hub); the
+    controller is the caller's.
+
+    Raises:
+        RuntimeError: uvicorn did not start within ``start_timeout_s`` [s].
+    """
+    server = uvicorn.Server(uvicorn_config(app, config, limits, **overrides))
+    thread = threading.Thread(target=server.run, daemon=True, name=name)
+    thread.start()
+    deadline = time.monotonic() + start_timeout_s
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError(f"uvicorn did not start ({name})")
+        time.sleep(0.01)
+    try:
+        yield server
+    finally:
+        app.state.shutting_down.set()
+        server.should_exit = True
+        thread.join(10)
+        app.state.view_hub.close()
 
 
 def serve(config: DaemonConfig, controller: Any | None = None) -> int:

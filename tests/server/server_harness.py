@@ -7,13 +7,11 @@ import os
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Iterator
 
 import httpx
-import uvicorn
 
 from vitac.runtime.config import build_config
 from vitac.server.config import DaemonConfig
@@ -56,27 +54,17 @@ class Running:
 @contextlib.contextmanager
 def running_app(config: DaemonConfig, token: str | None = TOKEN) -> Iterator[Running]:
     """A uvicorn server configured as the daemon's, in a background thread; shut down on exit."""
-    from vitac.server.daemon import build_controller, uvicorn_config
+    from vitac.server.daemon import build_controller, serving_in_thread
 
     controller = build_controller(config)
     app = build_app(controller, config, token)
     limits = ConnectionLimits(config.api.max_connections, config.api.header_timeout_s)
-    server = uvicorn.Server(uvicorn_config(app, config, limits, timeout_graceful_shutdown=2))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    base = f"http://127.0.0.1:{config.api.port}"
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start")
-        time.sleep(0.02)
+    serving = contextlib.ExitStack()
+    serving.enter_context(serving_in_thread(app, config, limits, timeout_graceful_shutdown=2))
     try:
-        yield Running(base, controller, app, limits)
+        yield Running(f"http://127.0.0.1:{config.api.port}", controller, app, limits)
     finally:
-        app.state.shutting_down.set()
-        server.should_exit = True
-        thread.join(10)
-        app.state.view_hub.close()
+        serving.close()
         controller.stop()
         controller.close()
 
