@@ -56,6 +56,9 @@ CLOTH_MATERIALS: dict[str, tuple[float, float, float]] = {
     "napkin": (1.5e6, 0.3, 0.002),
 }
 _DEFAULT_MATERIAL = (4.0e5, 0.3, 0.002)
+#: Hem band's Young's modulus over the fabric's [-] (towel band EI = D w = 2.6e-5 N m^2); 10x traced
+#: no better and left the heap moving at 3.5 cm/s after 0.6 s (docs/simulator-mujoco-cloth.md).
+HEM_STIFFNESS_RATIO = 3.0
 
 
 def _rgba(rgb: tuple[int, int, int]) -> tuple[float, float, float, float]:
@@ -93,6 +96,11 @@ class ClothSpec(ConfigModel):
         texture: the preset's tactile texture name.
         taut_length_m: hem length held straight from ``p_0`` toward the sliding gripper in
             the initial layout [m] (the simulator's ``start_arc_length_m``).
+        fall_angle_rad: below the taut part the untraced hem descends toward the table at this
+            angle below the horizontal tracing direction [rad] (pi/2: straight down).
+        base_clearance_m: the laid-out fabric keeps this horizontal distance from the robot
+            base's vertical axis (the world origin; the YuMi torso is a 0.09 m capsule there)
+            when the other side of the hem allows it [m].
         table_z_m: table height [m].
     """
 
@@ -123,6 +131,8 @@ class ClothSpec(ConfigModel):
     tip_rgba: tuple[float, float, float, float] = (0.2, 0.2, 0.2, 1.0)
     texture: TextureName = "plain_weave"
     taut_length_m: float = Field(0.06, ge=0.0, le=0.3)
+    fall_angle_rad: float = Field(math.pi / 2, gt=0.0, le=math.pi / 2)
+    base_clearance_m: float = Field(0.10, ge=0.0, le=1.0)
     table_z_m: float = 0.0
 
     @classmethod
@@ -131,7 +141,8 @@ class ClothSpec(ConfigModel):
 
         Defaults: ``n_along = ceil(L / 0.04) + 1`` (4 cm hem segments), 6 columns; hem
         thickness = the preset's pinched thickness clipped to 2-4 mm; fabric thickness half
-        the hem's (a hem is the fabric folded over); hem 3x stiffer than the fabric.
+        the hem's (a hem is the fabric folded over); the hem band ``HEM_STIFFNESS_RATIO`` (3x)
+        stiffer than the fabric.
 
         Raises:
             SimError: the preset is unknown or 1D.
@@ -145,8 +156,8 @@ class ClothSpec(ConfigModel):
         fields: dict[str, Any] = dict(
             object_name=p.name, length_m=p.length_m, fabric_width_m=p.fabric_width_m, hem_width_m=p.width_m,
             hem_thickness_m=hem_t, fabric_thickness_m=hem_t / 2.0, n_along=int(math.ceil(p.length_m / 0.04)) + 1,
-            mass_kg=p.mass_per_length_kg_m * p.length_m, young_pa=young, hem_young_pa=3.0 * young, poisson=poisson,
-            damping_s=damping, friction=p.friction, rgba=_rgba(p.colour_rgb), hem_rgba=_rgba(dark),
+            mass_kg=p.mass_per_length_kg_m * p.length_m, young_pa=young, hem_young_pa=HEM_STIFFNESS_RATIO * young,
+            poisson=poisson, damping_s=damping, friction=p.friction, rgba=_rgba(p.colour_rgb), hem_rgba=_rgba(dark),
             tip_rgba=_rgba(p.tip_colour_rgb), texture=p.texture)
         fields.update(overrides)
         return cls(**fields)
@@ -301,20 +312,20 @@ def heap_vertices(spec: ClothSpec, layout: ObjectLayout, rng: np.random.Generato
     path ``H`` (unit speed, piecewise straight between hem vertices) lies in the vertical
     plane of the horizontal tracing direction ``d_h``. ``H`` runs straight from ``p_0``
     along the true direction to its first vertex at or beyond ``taut_length_m`` (where the
-    sliding gripper first pinches), falls vertically to the table, then runs along ``d_h``
-    in seeded pleats: hem segment ``i`` rises at ``alpha_i = A sin(2 pi u_i / lambda)``
-    (``A`` 0.9-1.4 rad, ``lambda`` 3-5 segments, kept above the table). The fabric extends
-    along ``lat = z x d_h`` on the side of the layout's heap (the geometric simulator's
-    "beyond" side); :func:`settle` then lets the pleats fall into a crumpled heap.
+    sliding gripper first pinches), descends to the table along ``d_h`` at ``fall_angle_rad``
+    below the horizontal (default pi/2, straight down; the expert traced 0.6 rad worse: see
+    docs/simulator-mujoco-cloth.md), then runs along ``d_h`` in seeded pleats: hem segment
+    ``i`` rises at ``alpha_i = A sin(2 pi u_i / lambda)`` (``A`` 0.9-1.4 rad, ``lambda`` 3-5
+    segments, kept above the table). The fabric extends along ``lat = +-z x d_h`` on the side
+    of the layout's heap (the geometric simulator's "beyond" side), or on the other side where
+    that would lay it within ``base_clearance_m`` of the robot base's axis (the 0.38 m napkin
+    started 35 mm inside the torso on seed 2 of 0-9 and was blown out of the pinch in 4 ms);
+    :func:`settle` then lets the pleats fall into a crumpled heap.
     """
     p0, d, _ = _frame(layout)
     d_h = np.array([d[0], d[1], 0.0])
     d_h = d_h / np.linalg.norm(d_h) if np.linalg.norm(d_h) > 1e-9 else np.array([0.0, -1.0, 0.0])
     z = np.array([0.0, 0.0, 1.0])
-    lat = np.cross(z, d_h)
-    heap_centre = np.mean(layout.heap_xy, axis=0)
-    if float(np.dot(heap_centre - p0[:2], lat[:2])) < 0:
-        lat = -lat
     floor = spec.table_z_m + spec.hem_thickness_m / 2 + 0.0005
     s_all = spec.along_m()
     ds = float(s_all[1] - s_all[0])
@@ -330,10 +341,10 @@ def heap_vertices(spec: ClothSpec, layout: ObjectLayout, rng: np.random.Generato
             hem[i] = prev + ds * d
             continue
         height = prev[2] - floor
-        if height > 1e-9 and not u:  # still falling to the table
-            step = min(ds, height)
+        if height > 1e-9 and not u:  # still falling to the table, at fall_angle_rad below d_h
+            step = min(ds * math.sin(spec.fall_angle_rad), height)
             hem[i] = prev - step * z + math.sqrt(max(ds * ds - step * step, 0.0)) * d_h
-            if step < ds:
+            if step < ds * math.sin(spec.fall_angle_rad) - 1e-12:
                 u = ds - step
             continue
         u = u + ds if u else ds
@@ -341,7 +352,21 @@ def heap_vertices(spec: ClothSpec, layout: ObjectLayout, rng: np.random.Generato
         alpha = max(alpha, -math.asin(min(1.0, height / ds)))  # stay above the table
         hem[i] = prev + ds * (math.cos(alpha) * d_h + math.sin(alpha) * z)
     w = spec.across_m()
+    lat = np.cross(z, d_h)
+    if float(np.dot(np.mean(layout.heap_xy, axis=0) - p0[:2], lat[:2])) < 0:
+        lat = -lat
+    if _base_distance_m(hem, lat, spec.fabric_width_m) < spec.base_clearance_m <= _base_distance_m(
+            hem, -lat, spec.fabric_width_m):
+        lat = -lat  # the heap's side would lay the fabric into the robot's torso
     return (hem[:, None, :] + w[None, :, None] * lat).reshape(-1, 3)
+
+
+def _base_distance_m(hem: np.ndarray, lat: np.ndarray, width_m: float) -> float:
+    """Least horizontal distance [m] from the robot base's vertical axis (the world origin) to the
+    fabric laid from the hem points ``hem`` (n, 3) along ``lat`` over ``width_m``."""
+    a, e = hem[:, :2], lat[:2] * width_m
+    t = np.clip(-(a @ e) / max(float(e @ e), 1e-18), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * e, axis=1)))
 
 
 def _vertex_qpos(model: Any, spec: ClothSpec) -> tuple[np.ndarray, np.ndarray]:

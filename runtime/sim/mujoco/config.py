@@ -17,32 +17,38 @@ MUJOCO_EXTRA_HINT = "the MuJoCo engine needs the 'sim' extra: pip install vitac-
 
 
 class RodPhysics(ConfigModel):
-    """Elastic-rod parameters of one 1D preset (MuJoCo 1D ``flexcomp``).
+    """Elastic-rod parameters of one 1D preset (a chain of capsules on ball joints, :mod:`.objects`).
+
+    The bending stiffness of the discrete rod is ``k = E I / ds`` per joint [N m/rad] with
+    ``I = pi r^4 / 4`` (the ball joint's spring acts on bending and twist alike: a rod with
+    Poisson ratio ~0 twists as stiffly as it bends). Every joint gets armature
+    ``k / omega_max^2`` so the stiffest bending mode stays at ``omega_max``
+    (``omega_max dt`` = 0.15 at the 1 ms step: the spring is integrated explicitly) and
+    damping ``2 zeta k / omega_max`` (critical at ``zeta`` = 1; MuJoCo integrates joint
+    damping implicitly).
 
     Attributes:
-        segments: rod segments (vertices - 1) [-].
-        young_pa: Young's modulus of the rod's bending/stretching elasticity [Pa].
-        poisson: Poisson ratio [-].
-        edge_damping: damping of the stretch constraint [N s/m].
-        elastic_damping: Rayleigh damping of the elasticity [s].
+        segments: rod segments (bodies) [-].
+        young_pa: Young's modulus of the rod's bending [Pa].
+        bending_mode_rad_s: ``omega_max``, the highest bending frequency kept [rad/s].
+        damping_ratio: ``zeta`` of that mode [-].
     """
 
     segments: int = Field(40, ge=8, le=200)
-    young_pa: float = Field(2.0e5, gt=0.0, le=5.0e7)
-    poisson: float = Field(0.3, ge=0.0, lt=0.5)
-    edge_damping: float = Field(0.001, ge=0.0)
-    elastic_damping: float = Field(0.0005, ge=0.0)
+    young_pa: float = Field(4.0e6, gt=0.0, le=1.0e9)
+    bending_mode_rad_s: float = Field(150.0, gt=0.0, le=1000.0)
+    damping_ratio: float = Field(1.0, ge=0.0, le=10.0)
 
 
-#: Preset name -> rod physics (stiffness differs between seen and unseen objects: the unseen
-#: rope, 6 mm thick, is the stiffest in bending, ``EI = E pi r^4 / 4`` = 9.5e-6 N m^2 against
-#: the cable's 2.5e-6 and the flat shoelace's 2.5e-8). The rope's modulus was 4e5 Pa (EI
-#: 2.5e-5 N m^2): the explicit (Euler, 1 ms) elasticity diverged within 0.2 s of the start on
-#: seeds 0 and 1 (rod vertices metres away); 1.5e5 Pa holds still and traces.
+#: Preset name -> rod physics. ``E`` of real cords: a 4 mm braided cable bends with EI ~1e-5 to
+#: 1e-4 N m^2 (E = 1e6-1e7 Pa at r = 2 mm); the cable's 4e6 Pa gives EI = 5.0e-5 N m^2, the
+#: flat 1.5 mm shoelace's 2e7 Pa 5.0e-6 N m^2 and the unseen 6 mm rope's 3e6 Pa 1.9e-4 N m^2
+#: (the stiffest). A rod below ~1e-5 N m^2 is lost by the pinch whatever the expert does
+#: (docs/simulator-mujoco.md: the neutral pivot of a sliding pinch).
 ROD_PHYSICS: dict[str, RodPhysics] = {
-    "shoelace": RodPhysics(young_pa=8.0e4),
-    "cable": RodPhysics(young_pa=2.0e5),
-    "rope": RodPhysics(young_pa=1.5e5),
+    "shoelace": RodPhysics(young_pa=2.0e7),
+    "cable": RodPhysics(young_pa=4.0e6),
+    "rope": RodPhysics(young_pa=3.0e6),
 }
 
 
@@ -78,10 +84,6 @@ class MujocoConfig(ConfigModel):
             half the opening plus its radius plus this of the pad frame's plane [m].
         settle_s: physics time run at reset with the robot at rest so the object settles [s].
         solref_timeconst_s: contact solver time constant [s] (MuJoCo ``solref[0]``).
-        twist_armature_kgm2: armature added to each rod twist hinge (the 1D flex elasticity's
-            material-frame angles; their own inertia is ~1e-10 kg m^2 and diverges at 2 ms
-            steps) [kg m^2].
-        twist_damping_nms: damping of each twist hinge (implicit under Euler) [N m s/rad].
         pinch_solimp: MuJoCo ``solimp`` of the pad and rod contacts. MuJoCo's soft contacts
             are normalised by the effective mass: the penetration that carries a force ``F``
             is ``x = F A (1 - d) / (d k)`` (``A`` ~ 1 / vertex mass, ``k ~ 1 / tc^2``), 11 mm
@@ -110,7 +112,5 @@ class MujocoConfig(ConfigModel):
     pinch_distance_m: float = Field(0.002, ge=0.0, le=0.02)
     settle_s: float = Field(0.3, ge=0.0, le=5.0)
     solref_timeconst_s: float = Field(0.002, gt=0.0, le=0.1)
-    twist_armature_kgm2: float = Field(1e-6, ge=0.0)
-    twist_damping_nms: float = Field(1e-5, ge=0.0)
     pinch_solimp: tuple[float, float, float, float, float] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
     table_friction: float = Field(0.6, gt=0.0, le=2.0)

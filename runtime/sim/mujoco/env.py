@@ -26,8 +26,8 @@ from vitac.runtime.sim.cameras import SimCamera
 from vitac.runtime.sim.env import HOLDING_ARM, SLIDING_ARM, STAGED_OPENING_M
 from vitac.runtime.sim.mujoco.config import MujocoConfig
 from vitac.runtime.sim.mujoco.mj import load_mujoco, make_renderer
-from vitac.runtime.sim.mujoco.objects import (ROD_NAME, hem_spec, layout_rod, rod_equality_xml, rod_spec, rod_xml,
-                                              stage_equality_xml)
+from vitac.runtime.sim.mujoco.objects import (ROD_NAME, chain_qpos, hem_spec, layout_rod, rod_equality_xml,
+                                              rod_geom_name, rod_spec, rod_xml, stage_equality_xml)
 from vitac.runtime.sim.mujoco.robot import MujocoRobot
 from vitac.runtime.sim.mujoco.scene import build_scene_xml, tcp_body_name
 from vitac.runtime.sim.mujoco.tactile_optics import GelSightOptics, reference_image, render_gelsight
@@ -79,20 +79,17 @@ class MujocoEnvironment:
         except ValueError as exc:
             raise SimError(f"the MuJoCo scene for {self.preset.name!r} does not compile: {exc}") from None
         m = self.model
-        twist = [b for b in range(m.nbody) if m.body(b).name.startswith(f"{ROD_NAME}_twist")]
-        for b in twist:  # the rod's twist angles: light hinges, stabilised (module docstring of objects)
-            dof = m.body_dofadr[b]
-            m.dof_armature[dof] += self.engine.twist_armature_kgm2
-            m.dof_damping[dof] += self.engine.twist_damping_nms
         self.data = mujoco.MjData(m)
         self.substeps = max(1, int(round(self.config.servo_period_s / self.engine.timestep_s)))
         m.opt.timestep = self.config.servo_period_s / self.substeps
         flex = lambda name: self._mj.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, name)  # noqa: E731
+        contact_geoms: set[int] = set()
         if self.cloth is None:
-            self._flex = flex(ROD_NAME)
             self._vbody = np.array([m.body(f"{ROD_NAME}_{i}").id for i in range(self.spec.vertices)])
-            self._vqadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self._vbody])
-            contact_flexes = {self._flex}
+            # the chain's joints: rod_0's free joint, then one ball joint per body up to rod_{N-1}
+            self._vqadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self._vbody[:-1]])
+            contact_geoms = {m.geom(rod_geom_name(i)).id for i in range(self.spec.vertices - 1)}
+            contact_flexes: set[int] = set()
             hold = "hold"
         else:
             self._flex = flex(f"{self.cloth.name}_hem")
@@ -103,7 +100,8 @@ class MujocoEnvironment:
         kin = self.kinematics
         self.robot = MujocoRobot(m, self.data, kin.lower, kin.upper, kin.velocity_limit, kin.ready_posture(),
                                  config=self.config.robot, engine=self.engine)
-        self.tracker = RodTruthTracker(self.spec, self.config, self.engine, self._geom_roles(), contact_flexes)
+        self.tracker = RodTruthTracker(self.spec, self.config, self.engine, self._geom_roles(), contact_flexes,
+                                       contact_geoms)
         pad = self.config.pad
         self.optics = GelSightOptics(pad_width_m=pad.width_m, noise_std=self.config.tactile_noise_std,
                                      gel_surface_distance_m=self.engine.tactile_camera_behind_m
@@ -141,7 +139,7 @@ class MujocoEnvironment:
     def _object_points(self) -> np.ndarray:
         """(N, 3) the traced polyline now: rod vertices, or the cloth's hem from ``p_0`` [m]."""
         if self.cloth is None:
-            return self.data.flexvert_xpos[self._flex_vert_slice()]
+            return self.data.xpos[self._vbody]
         from vitac.runtime.sim.mujoco.cloth_state import hem_points
 
         return hem_points(self.model, self.data, self.cloth.name)
@@ -186,8 +184,10 @@ class MujocoEnvironment:
         grasp = (targets[SLIDING_ARM] @ self.transform_pad_to_tcp)[:3, 3]
         if self.cloth is None:
             pts = layout_rod(self.spec, lay, grasp, self.config.start_arc_length_m)
-            for k, (b, adr) in enumerate(zip(self._vbody, self._vqadr)):
-                d.qpos[adr:adr + 3] = pts[k] - m.body_pos[b]
+            free, balls = chain_qpos(pts)
+            d.qpos[self._vqadr[0]:self._vqadr[0] + 7] = free
+            for adr, q in zip(self._vqadr[1:], balls):
+                d.qpos[adr:adr + 4] = q
             grasp_point = pts[self._grasp_vertex]
         else:
             from vitac.runtime.sim.mujoco import cloth as cl
@@ -270,10 +270,6 @@ class MujocoEnvironment:
         tr.update(self.model, d, self._object_points(), self._pad_to_world(tcp), tcp, openings)
         if not tr.holding and not tr.staged and tr.event.startswith("left gripper"):
             d.eq_active[self._eq["hold"]] = 0
-
-    def _flex_vert_slice(self) -> slice:
-        start = int(self.model.flex_vertadr[self._flex])
-        return slice(start, start + int(self.model.flex_vertnum[self._flex]))
 
     def _pad_to_world(self, tcp: dict[str, np.ndarray] | None = None) -> np.ndarray:
         tcp = tcp if tcp is not None else self.tcp_poses()

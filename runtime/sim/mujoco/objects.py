@@ -1,20 +1,26 @@
-"""Deformable objects of the MuJoCo engine: 1D presets as elastic rods (a 1D ``flexcomp``).
+"""Deformable objects of the MuJoCo engine: 1D presets as elastic rods (a chain of capsules).
 
-MuJoCo 4 removed the ``composite`` cable and its elasticity plugin; a 1D ``flexcomp`` (a
-chain of point masses joined by edges, stretch held by edge equality constraints, bending
-and stretching elasticity from ``<elasticity>``) is the rod here. Per preset: length ``L``
-and mass ``m = L * mass_per_length`` from :data:`~vitac.runtime.sim.objects.PRESETS`, rod
-radius = half the pinched thickness, finger friction = the preset's ``friction``, colour =
-its top-view colour, and the MuJoCo-only figures (segments, Young's modulus, damping) from :data:`~vitac.runtime.sim.mujoco.config.ROD_PHYSICS`.
+MuJoCo 4 removed the ``composite`` cable and its elasticity plugin. Its 1D ``flexcomp``
+integrates elasticity explicitly: a cable stiffer than E ~2e6 Pa diverges at the 1 ms step,
+and a rod that floppy (EI 2.5e-6 N m^2) is lost by a sliding pinch whatever the expert does
+(docs/simulator-mujoco.md). So the rod here is what the composite cable was made of: ``N``
+capsule bodies ``rod_0 .. rod_{N-1}`` of length ``ds = L / N``, ``rod_0`` on a free joint and
+each next one on a ball joint at the previous one's far end, with bending stiffness
+``k = E pi r^4 / (4 ds)`` and the armature and damping of :class:`~.config.RodPhysics`; a
+jointless body ``rod_N`` marks the far end. Body ``rod_i`` sits at vertex ``i`` (arc ``i ds``
+from ``p_0``). Per preset: length ``L`` and mass ``m = L * mass_per_length`` from
+:data:`~vitac.runtime.sim.objects.PRESETS`, radius = half the pinched thickness, finger friction
+= the preset's ``friction``, colour = its top-view colour, and the MuJoCo-only figures
+(segments, Young's modulus) from :data:`~vitac.runtime.sim.mujoco.config.ROD_PHYSICS`.
 
-The rod is compiled straight (its rest shape) with ``N + 1`` vertices ``ds = L / N`` apart;
-a seeded layout (:func:`layout_rod`, from :func:`~vitac.runtime.sim.layout.sample_layout`)
-places the vertices at reset: taut from ``p_0`` along the true direction through the right
-pad, dropping to the table past the fingers and lying in the crumpled heap beyond, resampled
-every ``ds`` of arc length. Vertex 0 is the end held at ``p_0``: an equality ``connect``
-ties it to the left TCP (``hold``), or, while a staged scene waits for its grasp, vertex 0
-and the vertex under the right pad to their places in the world (``stage_end``,
-``stage_grasp``).
+The rod is compiled straight (its rest shape); a seeded layout (:func:`layout_rod`, from
+:func:`~vitac.runtime.sim.layout.sample_layout`) gives the vertices at reset, taut from
+``p_0`` along the true direction through the right pad, dropping to the table past the
+fingers and lying in the crumpled heap beyond, and :func:`chain_qpos` turns them into joint
+positions (parallel transport of the segment frames: no twist). Vertex 0 is the end held at
+``p_0``: an equality ``connect`` ties it to the left TCP (``hold``), or, while a staged scene
+waits for its grasp, vertex 0 and the vertex under the right pad to their places in the
+world (``stage_end``, ``stage_grasp``).
 
 2D presets (towel, cloth, napkin) are the flex cloth of :mod:`vitac.runtime.sim.mujoco.cloth`
 (another module); :func:`hem_spec` describes its hem to the truth tracker.
@@ -22,6 +28,7 @@ and the vertex under the right pad to their places in the world (``stage_end``,
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -32,7 +39,7 @@ from vitac.runtime.sim.mujoco.scene import FINGER_BITS, OBJECT_BIT, STATIC_BIT
 from vitac.runtime.sim.objects import ObjectPreset
 
 __all__ = ["RodSpec", "rod_spec", "rod_xml", "rod_equality_xml", "stage_equality_xml", "hem_spec", "layout_rod",
-           "ROD_NAME"]
+           "chain_qpos", "rod_geom_name", "ROD_NAME"]
 
 ROD_NAME = "rod"
 #: stretch and held-end constraints: stiff, for the same mass-normalisation reason as the
@@ -83,6 +90,16 @@ def rod_spec(preset: ObjectPreset) -> RodSpec:
                    radius_m=0.5 * preset.thickness_m, mass_kg=preset.length_m * preset.mass_per_length_kg_m)
 
 
+def rod_geom_name(i: int) -> str:
+    """Name of segment ``i``'s capsule."""
+    return f"{ROD_NAME}_seg{int(i)}"
+
+
+def bending_stiffness_nm_rad(spec: RodSpec) -> float:
+    """Joint stiffness ``k = E pi r^4 / (4 ds)`` [N m/rad] of the discrete rod."""
+    return spec.physics.young_pa * math.pi * spec.radius_m ** 4 / (4.0 * spec.spacing_m)
+
+
 def rod_xml(spec: RodSpec, solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0)) -> str:
     """Worldbody MJCF of the straight rod (rest shape), compiled at ``z = 0.5`` along world ``x``.
 
@@ -90,17 +107,61 @@ def rod_xml(spec: RodSpec, solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0
     """
     pr, ph = spec.preset, spec.physics
     rgba = " ".join(f"{c / 255:.4g}" for c in pr.colour_rgb) + " 1"
-    length = spec.spacing_m * (spec.vertices - 1)
-    # MuJoCo's elasticity takes the cross-section from `thickness` (the rod's diameter)
-    return (f'<flexcomp name="{ROD_NAME}" type="grid" dim="1" count="{spec.vertices} 1 1" '
-            f'spacing="{spec.spacing_m:.9g} 1 1" pos="{0.5 * length:.9g} 0 0.5" radius="{spec.radius_m:.6g}" '
-            f'mass="{spec.mass_kg:.6g}" rgba="{rgba}">'
-            f'<edge equality="true" damping="{ph.edge_damping:.6g}" solref="{EQ_SOLREF}" solimp="{EQ_SOLIMP}"/>'
-            f'<elasticity young="{ph.young_pa:.6g}" poisson="{ph.poisson:.6g}" thickness="{2 * spec.radius_m:.6g}" '
-            f'damping="{ph.elastic_damping:.6g}"/>'
-            f'<contact condim="3" solimp="{" ".join(f"{v:.6g}" for v in solimp)}" friction="{pr.friction:.4g} 0.005 0.0001" '
-            f'contype="{OBJECT_BIT}" conaffinity="{STATIC_BIT | FINGER_BITS["right"]}" selfcollide="none"'
-            f'/></flexcomp>')
+    n, ds, r = spec.vertices - 1, spec.spacing_m, spec.radius_m
+    k = bending_stiffness_nm_rad(spec)
+    armature = k / ph.bending_mode_rad_s ** 2
+    damping = 2.0 * ph.damping_ratio * k / ph.bending_mode_rad_s
+    contact = (f'condim="3" solimp="{" ".join(f"{v:.6g}" for v in solimp)}" friction="{pr.friction:.4g} 0.005 0.0001" '
+               f'contype="{OBJECT_BIT}" conaffinity="{STATIC_BIT | FINGER_BITS["right"]}"')
+    joint = f'<joint type="ball" stiffness="{k:.6g}" damping="{damping:.6g}" armature="{armature:.6g}"/>'
+    xml = f'<body name="{ROD_NAME}_{n}" pos="{ds:.9g} 0 0"/>'
+    for i in range(n - 1, -1, -1):
+        head = '<freejoint/>' if i == 0 else joint
+        pos = "0 0 0.5" if i == 0 else f"{ds:.9g} 0 0"
+        xml = (f'<body name="{ROD_NAME}_{i}" pos="{pos}">{head}'
+               f'<geom name="{rod_geom_name(i)}" type="capsule" fromto="0 0 0 {ds:.9g} 0 0" size="{r:.6g}" '
+               f'mass="{spec.mass_kg / n:.6g}" rgba="{rgba}" {contact}/>{xml}</body>')
+    return xml
+
+
+def _quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(w, x, y, z)`` of the smallest rotation taking unit ``a`` to unit ``b``."""
+    q = np.r_[1.0 + float(a @ b), np.cross(a, b)]
+    if q[0] < 1e-9:  # opposite: a half turn about any axis normal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        q = np.r_[0.0, axis]
+    return q / np.linalg.norm(q)
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def chain_qpos(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions of the chain through ``points`` (N + 1, 3) [m].
+
+    Returns ``(free, balls)``: the free joint's ``(x, y, z, qw, qx, qy, qz)`` (vertex 0 and
+    segment 0's attitude, its ``x`` axis along ``p_1 - p_0``) and (N - 1, 4) ball-joint
+    quaternions, each the smallest rotation from the previous segment's direction to the next
+    one's in the previous segment's frame (parallel transport: the rod is laid out untwisted).
+    The chain's segments have length ``ds``; chords of ``points`` shorter than ``ds`` (corners
+    of a resampled polyline) leave later vertices slightly further along than ``points``.
+    """
+    pts = np.asarray(points, dtype=float)
+    dirs = np.diff(pts, axis=0)
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+    ex = np.array([1.0, 0.0, 0.0])
+    q0 = _quat_between(ex, dirs[0])
+    rot = _quat_to_mat(q0)
+    balls = np.empty((len(dirs) - 1, 4))
+    for i in range(1, len(dirs)):
+        q = _quat_between(ex, rot.T @ dirs[i])
+        balls[i - 1] = q
+        rot = rot @ _quat_to_mat(q)
+    return np.r_[pts[0], q0], balls
 
 
 def stage_equality_xml(end_body: str, grasp_body: str) -> str:

@@ -61,12 +61,14 @@ class RodTruthTracker:
         geom_roles: geom id -> ``(role, arm)``: role one of ``table``, ``body``, ``link``,
             ``distal``, ``pad_right`` (the right gripper's pads).
         contact_flexes: ids of the object's flexes whose contacts with a right pad count as the pinch.
+        contact_geoms: ids of the object's geoms (a rod's capsules) whose contacts do the same.
     """
 
     def __init__(self, spec: RodSpec, sim: SimConfig, engine: MujocoConfig, geom_roles: dict[int, tuple[str, str]],
-                 contact_flexes: set[int]):
+                 contact_flexes: set[int], contact_geoms: set[int] = frozenset()):
         self.spec, self.sim, self.engine = spec, sim, engine
         self.roles, self.flexes = geom_roles, {int(f) for f in contact_flexes}
+        self.object_geoms = {int(g) for g in contact_geoms}
         self.reset(np.zeros(3), 0.0, staged=False)
 
     def reset(self, p0: np.ndarray, arc_m: float, staged: bool) -> None:
@@ -98,9 +100,10 @@ class RodTruthTracker:
         pads: set[int] = set()
         for c in data.contact[:data.ncon]:
             g1, g2 = int(c.geom[0]), int(c.geom[1])
-            f1, f2 = int(c.flex[0]), int(c.flex[1])
-            if f1 in self.flexes or f2 in self.flexes:
-                g = g1 if f2 in self.flexes else g2
+            o1 = int(c.flex[0]) in self.flexes or g1 in self.object_geoms
+            o2 = int(c.flex[1]) in self.flexes or g2 in self.object_geoms
+            if o1 or o2:
+                g = g1 if o2 else g2
                 if self.roles.get(g, ("", ""))[0] == "pad_right":
                     pads.add(g)
                 continue

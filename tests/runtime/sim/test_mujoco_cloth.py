@@ -284,3 +284,56 @@ def test_place_cloth_refuses_bad_vertices():
     m, d = _build(spec, _layout("cloth", 0), fingers=False)
     with pytest.raises(InputError, match="vertices"):
         C.place_cloth(m, d, spec, np.zeros((3, 3)))
+
+
+def test_untraced_hem_leaves_the_taut_part_at_the_fall_angle():
+    """Past the taut part the laid-out hem descends along the tracing direction at ``fall_angle_rad``
+    below the horizontal (pi/2: straight down), every hem segment at its rest length."""
+    for angle in (0.6, np.pi / 2):
+        spec = C.ClothSpec.from_preset("towel", fall_angle_rad=angle)
+        layout = _layout("towel", 3, straight=True)
+        hem = C.heap_vertices(spec, layout, np.random.default_rng(3))[:: spec.n_across]
+        i = int(np.searchsorted(spec.along_m(), spec.taut_length_m - 1e-9))
+        seg = hem[i + 1] - hem[i]
+        assert np.arctan2(-seg[2], np.linalg.norm(seg[:2])) == pytest.approx(angle, abs=1e-6)
+        ds = spec.along_m()[1]
+        np.testing.assert_allclose(np.linalg.norm(np.diff(hem, axis=0), axis=1), ds, rtol=1e-9)
+
+
+def test_fabric_is_laid_on_the_side_away_from_the_robot_torso():
+    """With the layout's heap toward the robot base, the napkin's fabric is laid on the other side of
+    the hem, clear of the base axis by ``base_clearance_m``; with no clearance asked, on the heap's side."""
+    layout = _layout("napkin", 2)
+    toward_base = layout.heap_xy * np.array([0.0, 1.0]) + np.array([0.05, 0.0])  # heap near x = 0.05 m
+    layout = dataclasses.replace(layout, heap_xy=toward_base)
+    spec = C.ClothSpec.from_preset("napkin")
+    v = C.heap_vertices(spec, layout, np.random.default_rng(2))
+    assert np.linalg.norm(v[:, :2], axis=1).min() >= spec.base_clearance_m
+    near = C.heap_vertices(spec.model_copy(update={"base_clearance_m": 0.0}), layout, np.random.default_rng(2))
+    assert np.linalg.norm(near[:, :2], axis=1).min() < spec.base_clearance_m
+    def across_x(x):  # x extent of each row from its hem vertex to the far edge [m]
+        rows = x.reshape(spec.n_along, spec.n_across, 3)
+        return rows[:, -1, 0] - rows[:, 0, 0]
+    assert (across_x(v) > 0.3).all() and (across_x(near) < -0.3).all()
+
+
+def _exit_angle_rad(name: str, seed: int, **overrides) -> float:
+    """Angle below the horizontal [rad] of the hem segment leaving a 3 N pinch at the taut length, settled 0.8 s."""
+    spec = C.ClothSpec.from_preset(name, **overrides)
+    layout = _layout(name, seed, straight=True)
+    m, d = _build(spec, layout, seed=seed)
+    _grip(d, GRIP_N)
+    C.settle(m, d, 0.8)
+    assert _pinched(m, d)
+    h = S.hem_points(m, d)
+    i = int(np.searchsorted(spec.along_m(), spec.taut_length_m - 1e-9))
+    seg = h[i + 1] - h[i]
+    return float(np.arctan2(-seg[2], np.linalg.norm(seg[:2])))
+
+
+def test_hem_laid_along_the_tracing_direction_leaves_the_pinch_at_a_shallower_angle():
+    """A towel hem laid out descending at 0.6 rad leaves the 3 N pinch, settled, at least 0.2 rad
+    shallower than one laid straight down (measured 50-56 against 66-69 degrees)."""
+    along = _exit_angle_rad("towel", 1, fall_angle_rad=0.6)
+    down = _exit_angle_rad("towel", 1, fall_angle_rad=np.pi / 2)
+    assert along < down - 0.2, (np.degrees(along), np.degrees(down))

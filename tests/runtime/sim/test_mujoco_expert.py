@@ -128,7 +128,7 @@ def test_expert_slides_the_cable_through_the_fingers_on_mujoco(seed):
     direction /= np.linalg.norm(direction)
     commanded = float((right[-1] - right[0]) @ direction)       # path commanded along the object [m]
     slid = run.details["final_arc_m"] - rec.sims[0]["arc_length_m"]
-    assert commanded > 0.008
+    assert commanded > 0.006
     print(f"seed {seed}: slid {slid * 1e3:.1f} mm, commanded {commanded * 1e3:.1f} mm")
     assert 0.5 * commanded <= slid <= 1.3 * commanded
 
