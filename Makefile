@@ -5,7 +5,7 @@ RUNTIME_VENV := .venv-runtime
 # CPU build on these machines' local disk; a different spec may pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: test demo setup setup-runtime system-deps sim-model ablation clean lerobot-venv
+.PHONY: test demo setup setup-runtime system-deps sim-model sim-model-mujoco ablation clean lerobot-venv
 
 # -qq on the editable installs: setuptools prints an "Editable installation" notice for every
 # package-dir-mapped editable install (vitac.runtime -> runtime/); errors still show.
@@ -70,6 +70,21 @@ sim-model: $(VENV)/.installed
 	$(VENV)/bin/vitac model info $(SIM_MODEL) --json > runtime/assets/sim_policy.json
 	$(VENV)/bin/vitac eval --model $(SIM_MODEL) --objects all --trials 50 --seed 0 --workers 2 \
 	  --json --plot runtime/assets/sim_policy_eval.png > runtime/assets/sim_policy_eval.json
+
+# The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md):
+# the expert's successful demonstrations of the two seen 2D objects (the MuJoCo expert does not
+# yet trace the 1D rods; failed demos are set aside in $(MJ_DATA)/failed), `small` training,
+# verified export, 10 trials per 2D object on MuJoCo (about 0.5x real time here).
+MJ_DATA ?= data/sim-mujoco-2d
+MJ_RUN ?= runs/sim-mujoco-2d
+MJ_MODEL ?= runs/sim-mujoco-2d/policy.onnx
+sim-model-mujoco: $(VENV)/.installed
+	$(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --objects towel,cloth --episodes 20 --image-size 96 \
+	  --seed 100 --workers 2 --overwrite --set-aside-failures
+	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --epochs 500 --out $(MJ_RUN) --plot
+	$(VENV)/bin/vitac export $(MJ_RUN) --out $(MJ_MODEL) --data $(MJ_DATA)
+	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects towel,cloth,napkin --trials 10 --seed 0 \
+	  --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
 
 clean:
 	rm -rf $(VENV) $(RUNTIME_VENV) build dist *.egg-info

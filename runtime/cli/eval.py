@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "negative = measure each call (not reproducible) (default 30)")
     parser.add_argument("--max-duration", type=float, default=None,
                         help="longest trial in simulated time [s] (default: the controller's, 60)")
+    parser.add_argument("--engine", choices=["geometric", "mujoco"], default="geometric",
+                        help="simulator engine: geometric (fast double, default) or mujoco (physics, the 'sim' "
+                             "extra; docs/simulator-mujoco.md)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="controller_set",
                         help="controller setting (ControllerConfig field, YAML value), e.g. completion_threshold=0.97")
     parser.add_argument("--episodes-dir", type=Path, default=None,
@@ -99,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         "objects": parse_objects(args.objects), "trials": args.trials, "seed": args.seed, "policy": args.policy,
         "model": args.model, "image_size": args.image_size, "workers": args.workers, "threads": args.threads,
         "inference_latency_s": latency, "max_duration_s": args.max_duration, "episodes_dir": args.episodes_dir,
-        "controller": controller})
+        "controller": controller, "sim": {"engine": args.engine} if args.engine != "geometric" else {}})
     if args.plot is not None:  # fail before the long run, not after it
         try:
             import matplotlib  # noqa: F401

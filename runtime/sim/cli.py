@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from vitac.runtime.errors import InputError
 
@@ -72,9 +73,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--length-jitter", type=float, default=0.0,
                    help="shorten each demonstration's traced length by up to this fraction, seeded (default 0: "
                         "the preset lengths; docs/evaluation.md has what 0.15 did to the small policy)")
+    c.add_argument("--set-aside-failures", action="store_true",
+                   help="move the demonstrations the expert failed into OUT/failed/ (kept, not trained on: "
+                        "training reads OUT's own files only); the MuJoCo expert drops some")
     e = sub.add_parser("expert-eval", help="closed-loop outcome table of the scripted expert (no files)")
     _common(e, 100, 128)
     e.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+def set_aside_failures(paths: list[Path], trials: list, overwrite: bool = False) -> list[Path]:
+    """Move the episode files whose trial did not succeed into ``failed/`` beside them; returns the new paths.
+
+    Each move is a rename within one file system (atomic); an existing file of the same name
+    there is an :class:`~vitac.runtime.errors.InputError` unless ``overwrite`` (the collection's
+    ``--overwrite``) replaces it.
+    """
+    moved = []
+    for path, trial in zip(paths, trials):
+        if trial.outcome.value == "success":
+            continue
+        target = path.parent / "failed" / path.name
+        if target.exists() and not overwrite:
+            raise InputError("--set-aside-failures", f"no file {target} yet", "it exists (remove it or use --out elsewhere)")
+        target.parent.mkdir(exist_ok=True)
+        path.rename(target)
+        moved.append(target)
+    return moved
 
 
 def _sizes(args: argparse.Namespace) -> tuple[int, int]:
@@ -106,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
                                 length_jitter=args.length_jitter, engine=args.engine)
         table = outcome_table(trials)
         print(f"wrote {len(paths)} episode files to {args.out}", file=sys.stderr)
+        if args.set_aside_failures:
+            moved = set_aside_failures(paths, trials, overwrite=args.overwrite)
+            if moved:
+                print(f"set aside {len(moved)} failed demonstrations in {moved[0].parent}", file=sys.stderr)
         print(format_outcome_table(table))
         return 0
     trials = evaluate_expert(objects, args.episodes, args.seed, image_size=size, tactile_size=tactile,

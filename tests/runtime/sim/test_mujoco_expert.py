@@ -166,3 +166,18 @@ def test_cli_takes_the_engine_for_collect_and_expert_eval():
     assert parser.parse_args(["collect", "--out", "x"]).engine == "geometric"
     with pytest.raises(SystemExit):
         parser.parse_args(["collect", "--out", "x", "--engine", "bullet"])
+
+
+def test_eval_cli_runs_the_onnx_policy_on_the_mujoco_engine(capsys):
+    """`vitac eval --engine mujoco`: the trial runs on the physics engine (its config says so) and is classified."""
+    _mujoco()
+    import json
+
+    from vitac.cli import main
+
+    rc = main(["eval", "--engine", "mujoco", "--objects", "cable", "--trials", "1", "--max-duration", "0.4",
+               "--json", "--no-progress"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["config"]["sim"] == {"engine": "mujoco"}
+    assert doc["overall"]["n"] == 1 and doc["trials"][0]["object"] == "cable"

@@ -136,3 +136,26 @@ def test_cli_rejects_an_unknown_object(capsys):
     rc = main(["sim", "expert-eval", "--objects", "banana", "--episodes", "1", "--no-progress"])
     assert rc == 1
     assert "banana" in capsys.readouterr().err
+
+
+def test_set_aside_failures_moves_only_failed_demonstrations(tmp_path):
+    """Failed demonstrations go to failed/ (kept, not listed for training); successes stay; nothing is overwritten."""
+    import types
+
+    from vitac.runtime.episode.maintenance import list_episodes
+    from vitac.runtime.errors import InputError
+    from vitac.runtime.evaluation.outcome import Outcome
+    from vitac.runtime.sim.cli import set_aside_failures
+
+    paths = [tmp_path / f"towel_{i:03d}_s{i}.hdf5" for i in range(3)]
+    for p in paths:
+        p.write_bytes(b"x")
+    trials = [types.SimpleNamespace(outcome=o) for o in (Outcome.SUCCESS, Outcome.OBJECT_DROPPING, Outcome.SUCCESS)]
+    moved = set_aside_failures(paths, trials)
+    assert moved == [tmp_path / "failed" / paths[1].name] and moved[0].read_bytes() == b"x"
+    assert list_episodes(tmp_path) == [paths[0], paths[2]]
+    paths[1].write_bytes(b"y")                                   # a new failure of the same name
+    with pytest.raises(InputError, match="failed"):
+        set_aside_failures(paths, trials)
+    assert moved[0].read_bytes() == b"x" and paths[1].read_bytes() == b"y"
+    assert set_aside_failures(paths, trials, overwrite=True) == moved and moved[0].read_bytes() == b"y"
