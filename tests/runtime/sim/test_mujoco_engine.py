@@ -216,3 +216,30 @@ def test_expert_traces_the_cable_through_the_controller(tmp_path):
     # material was pulled through the fingers (the MuJoCo expert slides at 20-30 mm/s after a 1 s
     # ramp, and ExpertPolicy re-anchors at the lagging measured pose: ~7 mm in 3 s, seed 0)
     assert truth.arc_length_m > start_arc + 0.005
+
+
+def test_chain_qpos_lays_the_capsule_chain_through_the_layout(env):
+    """Reset places the rod's vertices on the seeded layout: each compiled segment is ds long and follows it."""
+    from vitac.runtime.sim.mujoco.objects import chain_qpos
+
+    pts = np.array([[0.0, 0.0, 0.1], [0.01, 0.0, 0.1], [0.02, 0.0, 0.09], [0.02, 0.01, 0.08], [0.01, 0.02, 0.08]])
+    free, balls = chain_qpos(pts)
+    assert free.shape == (7,) and balls.shape == (3, 4)
+    np.testing.assert_allclose(free[:3], pts[0])
+    np.testing.assert_allclose(np.linalg.norm(balls, axis=1), 1.0)
+    # the chain these angles build, in numpy: each segment's direction equals the layout's
+    rot, p, out = None, pts[0], [pts[0]]
+    quats = [free[3:]] + list(balls)
+    for q in quats:
+        w, x, y, z = q
+        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        rot = r if rot is None else rot @ r
+        seg = np.linalg.norm(pts[len(out)] - pts[len(out) - 1])
+        p = p + seg * rot[:, 0]
+        out.append(p)
+    np.testing.assert_allclose(np.array(out), pts, atol=1e-9)
+    # and in the compiled scene: consecutive rod bodies are ds apart, vertex 0 at the held end
+    gaps = np.linalg.norm(np.diff(env.rod_points(), axis=0), axis=1)
+    np.testing.assert_allclose(gaps, env.spec.spacing_m, rtol=1e-6)
