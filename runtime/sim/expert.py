@@ -240,18 +240,18 @@ class TactileServoExpert:
                 self._prev_offset = None
             else:
                 offset, tilt = self._contact_in_pad(*seen)
-                error = math.copysign(max(abs(offset) - self.centre_deadband, 0.0), offset)
                 direction = math.cos(tilt) * u_axis + math.sin(tilt) * v_axis
                 d_offset = 0.0 if self._prev_offset is None or dt <= 0 else (offset - self._prev_offset) / dt
                 self._prev_offset = offset
+                error = math.copysign(max(abs(offset) - self.centre_deadband, 0.0), offset)
                 lateral = self.centre_gain * error + c.centre_damping_s * d_offset
                 if c.centre_integral_per_s2 > 0:
                     limit = c.max_lateral_speed_mps / c.centre_integral_per_s2
                     self._offset_integral = float(np.clip(self._offset_integral + error * dt, -limit, limit))
                     lateral += c.centre_integral_per_s2 * self._offset_integral
+                lateral = float(np.clip(lateral, -c.max_lateral_speed_mps, c.max_lateral_speed_mps))
                 tilt_error = math.copysign(max(abs(tilt) - c.yaw_deadband_rad, 0.0), tilt)
                 yaw_rate = float(np.clip(self.yaw_gain * tilt_error, -c.max_yaw_rate_rad_s, c.max_yaw_rate_rad_s))
-                lateral = float(np.clip(lateral, -c.max_lateral_speed_mps, c.max_lateral_speed_mps))
             # away from p_0
             if np.dot(direction, right[:3, 3] - self.p0) < 0:
                 direction = -direction
@@ -274,8 +274,9 @@ class TactileServoExpert:
                 # an operator keeps the fingers off the table: no target below the floor; on it,
                 # the tracing goes on along the floor at the tracing speed
                 horizontal = np.array([direction[0], direction[1], 0.0])
-                if float(np.linalg.norm(horizontal)) > 1e-6:
-                    new[:3, 3] = right[:3, 3] + speed * dt * horizontal / float(np.linalg.norm(horizontal))
+                norm_h = float(np.linalg.norm(horizontal))
+                if norm_h > 1e-6:
+                    new[:3, 3] = right[:3, 3] + speed * dt * horizontal / norm_h
                 new[2, 3] = max(right[2, 3], c.min_tcp_height_m)
                 velocity = (new[:3, 3] - right[:3, 3]) / dt if dt > 0 else np.zeros(3)
             new[:3, :3] = rotation_about_axis(normal, yaw_rate * dt) @ r_tcp

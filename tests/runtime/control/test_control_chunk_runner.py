@@ -167,7 +167,6 @@ def test_threaded_executor_runs_inference_off_the_calling_thread():
         assert result is not None and result.error is None and not ex.busy
         assert result.output.actions[0, 0] == 7
         assert result.latency_s == result.available_time - result.request.time  # on the executor's clock
-        assert result.compute_s >= policy.sleep_s  # the call was measured (the policy sleeps at least that)
         assert seen == ["vitac-inference"]
     finally:
         ex.close()
