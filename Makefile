@@ -72,18 +72,18 @@ sim-model: $(VENV)/.installed
 	  --json --plot runtime/assets/sim_policy_eval.png > runtime/assets/sim_policy_eval.json
 
 # The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md):
-# the expert's successful demonstrations of the two seen 2D objects (the MuJoCo expert does not
-# yet trace the 1D rods; failed demos are set aside in $(MJ_DATA)/failed), `small` training,
-# verified export, 20 trials per 2D object on MuJoCo (about 0.5x real time here).
-MJ_DATA ?= data/sim-mujoco-2d
-MJ_RUN ?= runs/sim-mujoco-2d
-MJ_MODEL ?= runs/sim-mujoco-2d/policy.onnx
+# the expert's successful demonstrations of the four seen objects (failed demos, the ones the
+# controller's capsule check would stop included, are set aside in $(MJ_DATA)/failed), `small` training,
+# verified export, 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here).
+MJ_DATA ?= data/sim-mujoco
+MJ_RUN ?= runs/sim-mujoco
+MJ_MODEL ?= runs/sim-mujoco/policy.onnx
 sim-model-mujoco: $(VENV)/.installed
-	$(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --objects towel,cloth --episodes 20 --image-size 96 \
+	$(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --objects cable,shoelace,towel,cloth --episodes 20 --image-size 96 \
 	  --seed 100 --workers 2 --overwrite --set-aside-failures
 	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --epochs 500 --out $(MJ_RUN) --plot
 	$(VENV)/bin/vitac export $(MJ_RUN) --out $(MJ_MODEL) --data $(MJ_DATA)
-	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects towel,cloth,napkin --trials 20 --seed 0 \
+	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects cable,shoelace,towel,cloth,rope,napkin --trials 20 --seed 0 \
 	  --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
 
 clean:

@@ -42,7 +42,7 @@ def build_expert_policy(plant: SimPlant, chunk_size: int = 10) -> Policy:
         extractor = ContactExtractor(reference=env.tactile_reference())
     from vitac.runtime.sim.expert_config import expert_config_for
 
-    config = expert_config_for(getattr(env.config, "engine", "geometric"))  # per-engine expert settings
+    config = expert_config_for(getattr(env.config, "engine", "geometric"), env.preset.kind)  # per engine and kind
     expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, config, extractor=extractor)
 
     def start():

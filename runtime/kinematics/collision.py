@@ -21,9 +21,10 @@ capsule     frame              segment a -> b [m]                  r [m]  source
 ``link_5``  ``yumi_link_5_*``  (0, 0, 0) -> (-0.027, 0, 0.10039)   0.035  to joint 5's origin; forearm end
 ``link_6``  ``yumi_link_6_*``  (0, 0, 0) -> (0.027, 0.029, 0)      0.030  to joint 6's origin; wrist
 ``gripper`` ``gripper_*_base`` (0, 0, 0) -> (0, 0, 0.08)           0.035  smart-gripper housing below the fingers
-``fingers`` ``gripper_*_base`` (0, 0, 0.08) -> (0, 0, 0.145)       0.015  to the fingertips: TCP at 0.130
-                                                                          (reference) + 15 mm (the simulator's
-                                                                          ``fingertip_length_m``)
+``fingers`` ``gripper_*_base`` (0, 0, 0.08) -> (0, 0, 0.130)       0.015  to the TCP (0.130, reference); the
+                                                                          round end reaches the fingertips, 15
+                                                                          mm beyond (the simulator's
+                                                                          ``fingertip_length_m``, the pads' edge)
 =========== ================== =================================== ====== =====================================
 
 Fixed in the base frame: ``body``, the torso, the base z axis from the body frame (z = 0.10,
@@ -99,7 +100,7 @@ ARM_CAPSULES: tuple[Capsule, ...] = (
     Capsule("link_5", "yumi_link_5_{side}", (0.0, 0.0, 0.0), (-0.027, 0.0, 0.10039), 0.035),
     Capsule("link_6", "yumi_link_6_{side}", (0.0, 0.0, 0.0), (0.027, 0.029, 0.0), 0.030),
     Capsule("gripper", "gripper_{side}_base", (0.0, 0.0, 0.0), (0.0, 0.0, 0.08), 0.035),
-    Capsule("fingers", "gripper_{side}_base", (0.0, 0.0, 0.08), (0.0, 0.0, 0.145), 0.015),
+    Capsule("fingers", "gripper_{side}_base", (0.0, 0.0, 0.08), (0.0, 0.0, 0.13), 0.015),
 )
 
 #: Capsules fixed in the base frame ("world").

@@ -92,7 +92,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
             come from the decoded JPEG frames).
         length_jitter: shorten the traced length by up to this fraction (:func:`traced_preset`).
         engine: simulator engine, ``geometric`` or ``mujoco`` (``SimConfig.engine``); the
-            expert's defaults are that engine's (:func:`expert_config_for`).
+            expert's defaults are that engine's for the object's kind (:func:`expert_config_for`).
 
     Raises:
         EpisodeError: the file exists and ``overwrite`` is false.
@@ -103,7 +103,7 @@ def collect_episode(object_name: str, seed: int, out_dir: str | Path, image_size
 
     preset = traced_preset(object_name, seed, length_jitter)
     config = sim_config_for(image_size, tactile_size).model_copy(update={"engine": engine})
-    expert_config = expert_config if expert_config is not None else expert_config_for(engine)
+    expert_config = expert_config if expert_config is not None else expert_config_for(engine, preset.kind)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     name = filename or (episode_filename(object_name, index) if index is not None else f"{object_name}_s{seed}.hdf5")

@@ -45,6 +45,11 @@ class ExpertConfig(ConfigModel):
             (None: no floor, the geometric engine's).
         max_yaw_deviation_rad: largest total yaw about the pad normal from the start attitude
             the expert commands [rad] (None: unbounded, the geometric engine's).
+        safety_margin_m: capsule clearance every joint target of the expert must keep, the
+            deployed controller's ``collision_margin_m`` (:mod:`vitac.runtime.kinematics.collision`)
+            [m]; a closer target ends the episode as a collision, as the controller's fault
+            would, so no demonstration teaches a pose the controller refuses (None: unchecked,
+            the geometric engine's).
     """
 
     fps: float = Field(30.0, gt=0)
@@ -71,6 +76,7 @@ class ExpertConfig(ConfigModel):
     hold_s: float = Field(0.5, ge=0)
     min_tcp_height_m: float | None = Field(None, ge=0)
     max_yaw_deviation_rad: float | None = Field(None, gt=0)
+    safety_margin_m: float | None = Field(None, ge=0)
 
     @model_validator(mode="after")
     def _ranges(self) -> "ExpertConfig":
@@ -94,21 +100,35 @@ ENGINE_EXPERT_OVERRIDES: dict[str, dict] = {
     "geometric": {},
     # the hanging tail drags the rod toward the fingertips at ~0.5 mm of offset per mm slid,
     # whatever the speed: slide slower and start gently, react faster, centre harder with an
-    # integral that leads the steady drift (measured in docs/simulator-mujoco.md)
+    # integral that leads the steady drift; run low, the TCP 21 mm above the table (fingertips
+    # 6 mm, the controller's margin is 5), where the tail enters the pinch at a shallow angle
+    # and the pad can still move down after the rod (measured in docs/simulator-mujoco.md)
     "mujoco": {"speed_mps": (0.02, 0.03), "ramp_s": 1.0, "centre_gain_per_s": (6.0, 8.0),
                "centre_integral_per_s2": 15.0, "max_lateral_speed_mps": 0.06, "reaction_delay_s": (0.05, 0.08),
-               "centre_deadband_m": (0.0, 0.0005), "min_tcp_height_m": 0.05,
-               "max_yaw_deviation_rad": 0.35},
+               "centre_deadband_m": (0.0, 0.0005), "min_tcp_height_m": 0.021,
+               "max_yaw_deviation_rad": 0.35, "safety_margin_m": 0.005},
 }
 
 
-def expert_config_for(engine: str = "geometric", **overrides) -> ExpertConfig:
-    """The expert's configuration on simulator ``engine`` (``geometric`` or ``mujoco``), plus ``overrides``.
+#: Settings over the engine's that differ per object kind ((engine, kind) -> fields). On MuJoCo
+#: the hem leaves the pinch 66-73 deg below horizontal: 25 mm above the table the pad drags
+#: it off (20 demonstrations each, seed 100: towel 5/20, cloth 8/20; at 50 mm 14 and 18).
+KIND_EXPERT_OVERRIDES: dict[tuple[str, str], dict] = {
+    ("mujoco", "2d"): {"min_tcp_height_m": 0.05},
+}
+
+
+def expert_config_for(engine: str = "geometric", kind: str = "1d", **overrides) -> ExpertConfig:
+    """The expert's configuration on simulator ``engine`` (``geometric`` or ``mujoco``) for objects
+    of ``kind`` (``1d`` or ``2d``), plus ``overrides``.
 
     Raises:
-        ConfigError: an unknown engine (names the known ones).
+        ConfigError: an unknown engine or kind (names the known ones).
         pydantic.ValidationError: an invalid field value.
     """
     if engine not in ENGINE_EXPERT_OVERRIDES:
         raise ConfigError("engine", engine, f"one of {sorted(ENGINE_EXPERT_OVERRIDES)}")
-    return ExpertConfig(**{**ENGINE_EXPERT_OVERRIDES[engine], **overrides})
+    if kind not in ("1d", "2d"):
+        raise ConfigError("kind", kind, "'1d' or '2d'")
+    return ExpertConfig(**{**ENGINE_EXPERT_OVERRIDES[engine], **KIND_EXPERT_OVERRIDES.get((engine, kind), {}),
+                           **overrides})

@@ -28,7 +28,9 @@ and every 1/30 s:
    residual ``ik_position_error_m``).
 
 The episode ends ``hold_s`` after the expert's stop, when the grasp is lost or the robot
-collides, or at ``max_duration_s`` (still holding: early stopping). The outcome is classified
+collides, when a joint target comes closer than the expert's ``safety_margin_m`` in the
+controller's capsule model (a collision: the deployed controller would fault there; checked
+before the target is streamed), or at ``max_duration_s`` (still holding: early stopping). The outcome is classified
 by :mod:`vitac.runtime.evaluation.outcome` from the truth (furthest arc reached while holding, final arc,
 where the grasp was lost); :func:`~vitac.runtime.sim.collect.collect_episode` stores it in
 the file and labels it.
@@ -52,6 +54,7 @@ import numpy as np
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.evaluation.outcome import TrialResult, evaluate_trial
 from vitac.runtime.kinematics import YumiKinematics
+from vitac.runtime.kinematics.collision import CollisionModel
 from vitac.runtime.sim.env import SimEnvironment
 from vitac.runtime.sim.expert import TactileServoExpert
 from vitac.runtime.sim.expert_config import ExpertConfig, expert_config_for
@@ -67,6 +70,7 @@ __all__ = ["EpisodeRun", "run_expert_episode", "expert_parameters", "shared_kine
 _TIMEOUT_MARGIN_S = 5.0
 
 _KINEMATICS: YumiKinematics | None = None
+_COLLISION: dict[int, CollisionModel] = {}
 
 
 def shared_kinematics() -> YumiKinematics:
@@ -75,6 +79,13 @@ def shared_kinematics() -> YumiKinematics:
     if _KINEMATICS is None:
         _KINEMATICS = YumiKinematics()
     return _KINEMATICS
+
+
+def _collision_model(kinematics: YumiKinematics) -> CollisionModel:
+    """One capsule model per kinematics instance (the controller's, table at ``z = 0``)."""
+    if id(kinematics) not in _COLLISION:
+        _COLLISION[id(kinematics)] = CollisionModel(kinematics)
+    return _COLLISION[id(kinematics)]
 
 
 def make_environment(object_name: str | ObjectPreset, seed: int, config: SimConfig,
@@ -128,7 +139,8 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
         object_name: object preset.
         seed: the episode seed (simulator layout and noise; the expert's draws derive from it).
         config: simulator configuration (image sizes, ``engine``).
-        expert_config: expert parameters (default: the engine's, :func:`expert_config_for`).
+        expert_config: expert parameters (default: the engine's for the object's kind,
+            :func:`expert_config_for`).
         writer: an open :class:`~vitac.runtime.episode.EpisodeWriter` to record into, or None.
         record_top: render the top camera (needed when recording; the expert does not use it).
         max_duration_s: time limit [s]; default ``(L - s_0) / min speed + 5 s``.
@@ -139,10 +151,10 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
         :class:`EpisodeRun` (the writer is left open; the caller stores the outcome and closes).
     """
     config = config if config is not None else SimConfig()
-    expert_config = expert_config if expert_config is not None else expert_config_for(config.engine)
     kin = kinematics if kinematics is not None else shared_kinematics()
     env = make_environment(object_name, seed, config, kin)
     preset = env.preset
+    expert_config = expert_config if expert_config is not None else expert_config_for(config.engine, preset.kind)
     reference = env.tactile_reference()           # the untouched gel, as a teleoperation station captures it
     extractor = ContactExtractor(reference=reference)
     expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, expert_config, extractor)
@@ -164,6 +176,9 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
     end_reason = "time limit reached while holding"
     frames = 0
     hold_frames = int(round(expert_config.hold_s * fps))
+    margin = expert_config.safety_margin_m
+    safety = _collision_model(kin) if margin is not None else None
+    unsafe: str | None = None
     for k in range(n_max):
         t_frame = k / fps
         tactile = env.cameras["tactile"].read().image
@@ -192,6 +207,16 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
             if writer is not None:
                 writer.add_event(t_frame, "expert_stop", "the expert saw the end and stopped",
                                  arc_length_m=truth.arc_length_m, remaining_m=preset.length_m - truth.arc_length_m)
+        if safety is not None:
+            report = safety.check(q_new)
+            if report.distance_m < margin:
+                unsafe = (f"collision: the controller's capsule check would stop this target: {report.pair[0]} "
+                          f"{1e3 * report.distance_m:.1f} mm from {report.pair[1]} (margin {1e3 * margin:.0f} mm)")
+                if writer is not None:
+                    writer.add_event(t_frame, "collision", unsafe, pair=list(report.pair),
+                                     clearance_m=report.distance_m)
+                end_reason = unsafe
+                break
         _interpolate_and_step(env, q_cmd, q_new, (k + 1) / fps)
         q_cmd = q_new
         truth = env.truth()
@@ -209,11 +234,11 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
     trial = evaluate_trial(trial_name or env.preset.name, seed, max_arc_reached_m=max_arc,
                            final_arc_m=truth.arc_length_m, length_m=preset.length_m,
                            holding_at_end=truth.holding and lost_at is None,
-                           collision=truth.collision is not None, lost_at_arc_m=lost_at,
+                           collision=truth.collision is not None or unsafe is not None, lost_at_arc_m=lost_at,
                            duration_s=frames / fps, reason=end_reason,
                            completed_at_s=None if stop_frame is None else stop_frame / fps)
     details = {"max_arc_reached_m": max_arc, "final_arc_m": truth.arc_length_m, "length_m": preset.length_m,
-               "lost_at_arc_m": lost_at, "collision": truth.collision, "event": truth.event,
+               "lost_at_arc_m": lost_at, "collision": truth.collision or unsafe, "event": truth.event,
                "stop_time_s": None if stop_frame is None else stop_frame / fps, "ik_failures": ik_failures,
                "final_offset_m": None if math.isnan(truth.offset_m) else truth.offset_m,
                "expert": expert.parameters()}

@@ -6,7 +6,7 @@ import pytest
 
 from vitac.runtime.errors import InputError
 from vitac.runtime.kinematics import YumiKinematics
-from vitac.runtime.kinematics.collision import DEFAULT_PAIRS, TABLE, Capsule, CollisionModel, segment_distances
+from vitac.runtime.kinematics.collision import ARM_CAPSULES, DEFAULT_PAIRS, TABLE, Capsule, CollisionModel, segment_distances
 
 MARGIN_M = 0.005  # ControllerConfig.collision_margin_m's default
 
@@ -110,3 +110,27 @@ def test_coal_and_numpy_backends_agree_on_random_configurations(kin):
         assert abs(a.distance_m - b.distance_m) < 1e-9, (a, b)
         d = ref.clearances(q)
         assert abs(d[ref.pairs.index(a.pair)] - a.distance_m) < 1e-9      # the pair named has that clearance
+
+
+def test_finger_capsule_ends_at_the_fingertips_not_beyond(kin, model):
+    """The ``fingers`` capsule's segment ends at the TCP and its round end reaches the simulator's
+    fingertips (``fingertip_length_m`` past the TCP), so a gripper held straight down with the TCP
+    ``h`` above the table is ``h - fingertip_length_m`` clear of it."""
+    from vitac.runtime.sim.sim_config import SimConfig
+
+    tip = SimConfig().fingertip_length_m
+    q = kin.ready_posture()
+    seg = model.segments(q)
+    tcp = kin.forward(q)
+    for arm in ("left", "right"):
+        k = model.names.index(f"{arm}_fingers")
+        np.testing.assert_allclose(seg[:, k, 1], tcp[arm][:3, 3], atol=1e-9)
+    (cap,) = [c for c in ARM_CAPSULES if c.name == "fingers"]
+    assert cap.radius_m == pytest.approx(tip)
+    down = tcp["right"].copy()
+    down[:3, :3] = np.eye(3)                                      # TCP z up: the fingers point down
+    down[2, 3] = 0.03
+    ik = kin.solve_ik({"right": down}, q)
+    assert ik.success
+    k = DEFAULT_PAIRS.index(("right_fingers", TABLE))
+    assert model.clearances(ik.q)[k] == pytest.approx(0.03 - tip, abs=1e-4)

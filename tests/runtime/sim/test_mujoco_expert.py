@@ -46,6 +46,18 @@ def test_geometric_engine_keeps_the_default_expert():
     mj = expert_config_for("mujoco")
     assert mj.speed_mps[1] < ExpertConfig().speed_mps[0] and mj.centre_integral_per_s2 > 0
     assert expert_config_for("mujoco", hold_s=1.0).hold_s == 1.0
+    # the MuJoCo expert keeps the deployed controller's capsule margin, and its height floor
+    # keeps the fingertips that margin above the table
+    from vitac.runtime.control.config import ControllerConfig
+    from vitac.runtime.sim.sim_config import SimConfig
+
+    assert mj.safety_margin_m == ControllerConfig().collision_margin_m
+    assert mj.min_tcp_height_m - SimConfig().fingertip_length_m >= mj.safety_margin_m
+    # the rods are traced low along the table, the hems from higher up; the geometric engine has no floor
+    assert expert_config_for("mujoco", "2d").min_tcp_height_m > mj.min_tcp_height_m == 0.021
+    assert expert_config_for("geometric", "2d") == ExpertConfig()
+    with pytest.raises(ConfigError, match="kind"):
+        expert_config_for("mujoco", "3d")
     with pytest.raises(ConfigError, match="engine"):
         expert_config_for("bullet")
 
@@ -112,7 +124,8 @@ class _Recorder:
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_expert_slides_the_cable_through_the_fingers_on_mujoco(seed):
-    """A 1 s trace on the MuJoCo cable: still held, the arc advancing at 50-130 % of the commanded path."""
+    """A 1 s trace on the MuJoCo cable: still held, the arc advancing by 30-130 % of the commanded TCP path
+    (about half here: in that first second the pad also moves down the hanging rod toward its floor)."""
     _mujoco()
     from vitac.runtime.sim.expert_episode import run_expert_episode
     from vitac.runtime.sim.sim_config import sim_config_for
@@ -126,11 +139,28 @@ def test_expert_slides_the_cable_through_the_fingers_on_mujoco(seed):
     p0 = np.asarray(rec.sims[0]["p0"], dtype=float)
     direction = right[0] - p0
     direction /= np.linalg.norm(direction)
-    commanded = float((right[-1] - right[0]) @ direction)       # path commanded along the object [m]
+    along = float((right[-1] - right[0]) @ direction)
+    commanded = float(np.linalg.norm(np.diff(right, axis=0), axis=1).sum())  # the commanded TCP path [m]
     slid = run.details["final_arc_m"] - rec.sims[0]["arc_length_m"]
     assert commanded > 0.006
-    print(f"seed {seed}: slid {slid * 1e3:.1f} mm, commanded {commanded * 1e3:.1f} mm")
-    assert 0.5 * commanded <= slid <= 1.3 * commanded
+    print(f"seed {seed}: slid {slid * 1e3:.1f} mm, commanded {commanded * 1e3:.1f} mm ({along * 1e3:.1f} along p_0)")
+    assert 0.3 * commanded <= slid <= 1.3 * commanded
+
+
+def test_expert_traces_most_of_the_cable_on_mujoco():
+    """A whole MuJoCo cable episode (seed 0, index 2): running low along the table, the expert
+    keeps the cable for most of its length (it succeeds on this seed here; with the 50 mm
+    floor the cable left the pinch at 20-40 % on every seed), within the controller's margin."""
+    _mujoco()
+    from vitac.runtime.sim.expert_episode import run_expert_episode
+    from vitac.runtime.sim.seeds import episode_seed
+    from vitac.runtime.sim.sim_config import sim_config_for
+
+    config = sim_config_for(96, 96).model_copy(update={"engine": "mujoco"})
+    run = run_expert_episode("cable", episode_seed(0, "cable", 2), config=config, record_top=False)
+    print(run.trial)
+    assert run.details["collision"] is None, run.details
+    assert run.trial.completion_ratio >= 0.6, run.trial
 
 
 def test_collect_on_mujoco_writes_a_valid_labelled_episode(tmp_path):

@@ -173,3 +173,20 @@ def test_expert_policy_traces_closed_loop_executing_chunks():
     truth = env.truth()
     assert done and truth.holding and truth.collision is None
     assert truth.arc_length_m >= 0.95 * truth.length_m
+
+
+def test_a_target_inside_the_controllers_safety_margin_ends_the_demonstration_as_a_collision():
+    """With ``safety_margin_m`` wider than the tracing start's 18-19 mm arm-to-arm clearance the
+    first target is refused: a collision naming the capsule pair, before any motion is streamed;
+    the engine's own margin (none on the geometric engine) lets the same episode succeed."""
+    config = sim_config_for(64)
+    seed = episode_seed(0, "cable", 0)
+    wide = run_expert_episode("cable", seed, config=config, record_top=False,
+                              expert_config=ExpertConfig(safety_margin_m=0.05))
+    assert wide.trial.outcome is Outcome.ROBOT_COLLISION, wide.trial
+    assert wide.frames == 1
+    assert "capsule check" in wide.trial.reason and "left_link_5" in wide.trial.reason, wide.trial.reason
+    assert "capsule check" in wide.details["collision"]
+    ok = run_expert_episode("cable", seed, config=config, record_top=False,
+                            expert_config=ExpertConfig(safety_margin_m=0.005))
+    assert ok.trial.outcome is Outcome.SUCCESS, ok.trial
