@@ -74,7 +74,8 @@ sim-model: $(VENV)/.installed
 # The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md):
 # the expert's successful demonstrations of the four seen objects (failed demos, the ones the
 # controller's capsule check would stop included, are set aside in $(MJ_DATA)/failed), `small` training,
-# verified export, 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here).
+# verified export, 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here),
+# the controller's table floor at the rods' demonstrated 21 mm (min_tcp_height_m).
 MJ_DATA ?= data/sim-mujoco
 MJ_RUN ?= runs/sim-mujoco
 MJ_MODEL ?= runs/sim-mujoco/policy.onnx
@@ -84,7 +85,7 @@ sim-model-mujoco: $(VENV)/.installed
 	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --epochs 500 --out $(MJ_RUN) --plot
 	$(VENV)/bin/vitac export $(MJ_RUN) --out $(MJ_MODEL) --data $(MJ_DATA)
 	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects cable,shoelace,towel,cloth,rope,napkin --trials 20 --seed 0 \
-	  --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
+	  --set min_tcp_height_m=0.021 --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
 
 clean:
 	rm -rf $(VENV) $(RUNTIME_VENV) build dist *.egg-info

@@ -6,7 +6,8 @@ are converted to joint angles before being executed"):
 1. refuse non-finite actions (a fault, never a guess);
 2. ``cartesian`` space: renormalise both quaternions onto ``qw >= 0``, clamp each arm's
    step from its previous command so the TCP moves at most ``max_tcp_speed_mps`` (0.4 m/s) and
-   turns at most ``max_tcp_angular_speed_radps``; optionally hold the holding arm still; check
+   turns at most ``max_tcp_angular_speed_radps``; optionally hold the holding arm still and
+   raise TCP targets below ``min_tcp_height_m`` onto that floor (counted); check
    the workspace box; solve IK warm-started from the previous joint target (one step away
    from the current state), joint limits respected, and check the residual;
    ``joint`` space: clip into the joint limits and scale the joint step so the TCP speed
@@ -87,6 +88,8 @@ class ActionToJoints:
         self._hold_pose: np.ndarray | None = None
         #: policy steps whose TCP targets the separation guard pushed apart.
         self.separation_clamps = 0
+        #: targets raised onto ``min_tcp_height_m`` since construction.
+        self.floor_clamps = 0
         #: the capsule model checking every target (None when ``collision_margin_m`` is None).
         self.collision: CollisionModel | None = (
             CollisionModel(kinematics, table_z_m=config.table_z_m) if config.collision_margin_m is not None else None)
@@ -159,7 +162,23 @@ class ActionToJoints:
             out[sl] = r.pose
             speed, clamped = max(speed, r.speed), clamped or r.clamped
         self._keep_separation(out, previous)
+        self._keep_floor(out)
         return out, speed, clamped
+
+    def _keep_floor(self, pose: np.ndarray) -> None:
+        """Table floor: raise TCP targets below ``min_tcp_height_m`` (base ``z``) onto it, in place.
+
+        A policy that learnt to slide along the floor its demonstrator kept (the MuJoCo rods:
+        21 mm, fingertips 6 mm above the table) lands a millimetre either side of it; below,
+        the capsule check would fault the whole trace. The raised target is still checked.
+        """
+        floor = self.config.min_tcp_height_m
+        if floor is None:
+            return
+        for i, arm in enumerate(ARMS):
+            if self.config.hold_arm != arm and pose[7 * i + 2] < floor:
+                pose[7 * i + 2] = floor
+                self.floor_clamps += 1
 
     def _keep_separation(self, pose: np.ndarray, previous: np.ndarray) -> None:
         """Self-collision guard: push TCP targets closer than ``min_tcp_separation_m`` apart.

@@ -127,6 +127,11 @@ class ControllerConfig(ConfigModel):
             its 50 mm and the grippers side by side (the tracing start), the holding forearm's
             end and the sliding gripper keep 8.3 mm of capsule clearance (the smallest over
             ``vitac eval --objects all --trials 3``); 10 mm would fault legal traces.
+        min_tcp_height_m: table floor for cartesian actions: a TCP target below this base
+            ``z`` is raised onto it before IK (counted in ``ActionToJoints.floor_clamps``), the
+            capsule check still runs on the result [m]; None = off (below the table the check
+            faults). For a policy that slides along the floor its demonstrations kept (the
+            MuJoCo rods: 0.021, fingertips 6 mm above the table).
         table_z_m: height of the table plane in the robot base frame [m] (the collision check's
             floor; the bundled URDF's base frame has the table surface at z = 0).
         workspace_min_m: lower corner of the allowed TCP box in the robot base frame [m].
@@ -198,6 +203,7 @@ class ControllerConfig(ConfigModel):
     max_joint_jerk_radps3: float = Field(80.0, gt=0.0)
     min_tcp_separation_m: float | None = Field(0.05, gt=0.0)
     collision_margin_m: float | None = Field(0.005, ge=0.0, le=0.1)
+    min_tcp_height_m: float | None = Field(None, ge=-1.0, le=1.0)
     table_z_m: float = Field(0.0, ge=-1.0, le=1.0)
     workspace_min_m: tuple[float, float, float] = (0.05, -0.6, 0.0)
     workspace_max_m: tuple[float, float, float] = (0.8, 0.6, 0.7)

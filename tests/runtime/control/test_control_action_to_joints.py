@@ -148,6 +148,26 @@ def test_collision_check_faults_fingers_into_the_table_inside_the_workspace_box(
     assert abs(t.ee_pose[9] - 0.010) < 1e-3      # before the check: streamed into the table
 
 
+def test_a_table_floor_raises_low_targets_onto_it_and_the_result_is_still_checked(kin):
+    """``min_tcp_height_m``: the same 10 mm target is streamed at the 21 mm floor (fingertips 6 mm
+    above the table, clear of the 5 mm margin), counted; a floor that leaves the fingertips in
+    the table still faults on the capsule check."""
+    m, q0 = _mapper(kin, min_tcp_height_m=0.021)
+    a = _action(kin, q0)
+    a[9] = 0.010
+    for _ in range(30):
+        t = m.map(a)
+    assert kin.ee_pose(t.q)[9] == pytest.approx(0.021, abs=1e-3)
+    assert t.ee_pose[9] == pytest.approx(0.021)
+    assert m.floor_clamps > 0
+    assert m.collision.check(t.q).distance_m >= ControllerConfig().collision_margin_m
+    low, _ = _mapper(kin, min_tcp_height_m=0.012)
+    with pytest.raises(ControllerFault) as e:
+        for _ in range(30):
+            low.map(a)
+    assert e.value.fault.data["pair"] == ["right_fingers", "table"]
+
+
 def test_collision_check_faults_a_joint_space_target_with_the_elbows_together(kin):
     """Joint space: a target with the elbows together faults ``collision``; the free ready posture passes."""
     crossed = np.array([2.101, -0.563, -2.11, -1.25, -2.903, -1.309, -2.895,      # elbows together, found
