@@ -30,10 +30,10 @@ and every 1/30 s:
 The episode ends ``hold_s`` after the expert's stop, when the grasp is lost or the robot
 collides, when a joint target comes closer than the expert's ``safety_margin_m`` in the
 controller's capsule model (a collision: the deployed controller would fault there; checked
-before the target is streamed), or at ``max_duration_s`` (still holding: early stopping). The outcome is classified
-by :mod:`vitac.runtime.evaluation.outcome` from the truth (furthest arc reached while holding, final arc,
-where the grasp was lost); :func:`~vitac.runtime.sim.collect.collect_episode` stores it in
-the file and labels it.
+before the target is streamed), or at ``max_duration_s`` (still holding: early stopping).
+The outcome is classified by :mod:`vitac.runtime.evaluation.outcome` from the truth
+(furthest arc reached while holding, final arc, where the grasp was lost);
+:func:`~vitac.runtime.sim.collect.collect_episode` stores it in the file and labels it.
 
 Gripper convention: the expert commands opening 0 for both grippers (squeeze), the
 simulated fingers stop on the object, so ``/observations/gripper`` reads the object's
@@ -70,7 +70,7 @@ __all__ = ["EpisodeRun", "run_expert_episode", "expert_parameters", "shared_kine
 _TIMEOUT_MARGIN_S = 5.0
 
 _KINEMATICS: YumiKinematics | None = None
-_COLLISION: dict[int, CollisionModel] = {}
+_COLLISION: dict[int, tuple[YumiKinematics, CollisionModel]] = {}   # id -> (kinematics kept alive, model)
 
 
 def shared_kinematics() -> YumiKinematics:
@@ -84,8 +84,8 @@ def shared_kinematics() -> YumiKinematics:
 def _collision_model(kinematics: YumiKinematics) -> CollisionModel:
     """One capsule model per kinematics instance (the controller's, table at ``z = 0``)."""
     if id(kinematics) not in _COLLISION:
-        _COLLISION[id(kinematics)] = CollisionModel(kinematics)
-    return _COLLISION[id(kinematics)]
+        _COLLISION[id(kinematics)] = (kinematics, CollisionModel(kinematics))
+    return _COLLISION[id(kinematics)][1]
 
 
 def make_environment(object_name: str | ObjectPreset, seed: int, config: SimConfig,
