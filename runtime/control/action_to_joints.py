@@ -88,7 +88,7 @@ class ActionToJoints:
         self._hold_pose: np.ndarray | None = None
         #: policy steps whose TCP targets the separation guard pushed apart.
         self.separation_clamps = 0
-        #: targets raised onto ``min_tcp_height_m`` since construction.
+        #: executed TCP targets raised onto ``min_tcp_height_m`` since construction.
         self.floor_clamps = 0
         #: the capsule model checking every target (None when ``collision_margin_m`` is None).
         self.collision: CollisionModel | None = (
@@ -149,7 +149,10 @@ class ActionToJoints:
                          pair=[a, b], distance_m=r.distance_m, margin_m=margin)
 
     # ------------------------------------------------------------------ mapping
-    def _clamped_poses(self, target: np.ndarray, previous: np.ndarray) -> tuple[np.ndarray, float, bool]:
+    def _clamped_poses(self, target: np.ndarray, previous: np.ndarray,
+                       count: bool = True) -> tuple[np.ndarray, float, bool]:
+        """Speed-clamped, separated, floored TCP targets; ``count``: add to the guards' counters
+        (False for the chunk's next step, which only shapes the feed-forward)."""
         out = previous.copy()
         speed, clamped = 0.0, False
         for i, arm in enumerate(ARMS):
@@ -161,39 +164,44 @@ class ActionToJoints:
                                 self.config.max_tcp_angular_speed_radps)
             out[sl] = r.pose
             speed, clamped = max(speed, r.speed), clamped or r.clamped
-        self._keep_separation(out, previous)
-        self._keep_floor(out)
+        separated = self._keep_separation(out, previous)
+        floored = self._keep_floor(out)
+        if count:
+            self.separation_clamps += int(separated)
+            self.floor_clamps += floored
         return out, speed, clamped
 
-    def _keep_floor(self, pose: np.ndarray) -> None:
-        """Table floor: raise TCP targets below ``min_tcp_height_m`` (base ``z``) onto it, in place.
+    def _keep_floor(self, pose: np.ndarray) -> int:
+        """Table floor: raise TCP targets below ``min_tcp_height_m`` (base ``z``) onto it, in place;
+        returns how many were raised.
 
         A policy that learnt to slide along the floor its demonstrator kept (the MuJoCo rods:
         21 mm, fingertips 6 mm above the table) lands a millimetre either side of it; below,
         the capsule check would fault the whole trace. The raised target is still checked.
         """
         floor = self.config.min_tcp_height_m
-        if floor is None:
-            return
+        raised = 0
         for i, arm in enumerate(ARMS):
-            if self.config.hold_arm != arm and pose[7 * i + 2] < floor:
+            if floor is not None and self.config.hold_arm != arm and pose[7 * i + 2] < floor:
                 pose[7 * i + 2] = floor
-                self.floor_clamps += 1
+                raised += 1
+        return raised
 
-    def _keep_separation(self, pose: np.ndarray, previous: np.ndarray) -> None:
+    def _keep_separation(self, pose: np.ndarray, previous: np.ndarray) -> bool:
         """Self-collision guard: push TCP targets closer than ``min_tcp_separation_m`` apart.
 
         The targets move along the line between the two TCPs (each by half the shortfall, or
         the free arm by all of it when the other is held) so that
-        ``||p_right - p_left|| = d_min``; orientations are kept. Modifies ``pose`` in place.
+        ``||p_right - p_left|| = d_min``; orientations are kept. Modifies ``pose`` in place;
+        returns whether it moved them.
         """
         d_min = self.config.min_tcp_separation_m
         if d_min is None:
-            return
+            return False
         d = pose[7:10] - pose[0:3]
         n = float(np.linalg.norm(d))
         if n >= d_min:
-            return
+            return False
         if n < 1e-9:  # coincident targets: separate along the previous command's direction
             d = previous[7:10] - previous[0:3]
             n = float(np.linalg.norm(d))
@@ -209,7 +217,7 @@ class ActionToJoints:
             share = {arm: (0.0 if arm == self.config.hold_arm else 1.0) for arm in ARMS}
         pose[0:3] -= u * short * share["left"]
         pose[7:10] += u * short * share["right"]
-        self.separation_clamps += 1
+        return True
 
     def _feed_forward(self, q: np.ndarray, pose: np.ndarray, next_pose: np.ndarray | None) -> np.ndarray:
         dq = np.zeros(14)
@@ -271,7 +279,7 @@ class ActionToJoints:
             try:
                 for off in (3, 10):
                     nt[off:off + 4] = canonical_quaternion(nt[off:off + 4])
-                next_pose, _, _ = self._clamped_poses(nt, pose)
+                next_pose, _, _ = self._clamped_poses(nt, pose, count=False)
             except InputError:
                 next_pose = None
         dq = self._feed_forward(q, pose, next_pose)
