@@ -10,7 +10,8 @@ each next one on a ball joint at the previous one's far end, with bending stiffn
 jointless body ``rod_N`` marks the far end. Body ``rod_i`` sits at vertex ``i`` (arc ``i ds``
 from ``p_0``). Per preset: length ``L`` and mass ``m = L * mass_per_length`` from
 :data:`~vitac.runtime.sim.objects.PRESETS`, radius = half the pinched thickness, finger friction
-= the preset's ``friction``, colour = its top-view colour, and the MuJoCo-only figures
+= the preset's ``friction``, colour = its top-view colour with a ``tip_colour_rgb`` marker at
+the free end (visual only, :data:`TIP_RADIUS_M`), and the MuJoCo-only figures
 (segments, Young's modulus) from :data:`~vitac.runtime.sim.mujoco.config.ROD_PHYSICS`.
 
 The rod is compiled straight (its rest shape); a seeded layout (:func:`layout_rod`, from
@@ -75,6 +76,12 @@ class RodSpec:
         return np.asarray(i, dtype=float) * self.spacing_m
 
 
+#: radius of the free end's visual marker (aglet, cable plug) [m]: the geometric renderer's tip
+#: disc (``render_top``), so a policy sees the end on both engines alike. Group 1: hidden from
+#: the pad's depth camera and without contacts, so it never imprints the gel or touches anything.
+TIP_RADIUS_M = 0.006
+
+
 def rod_spec(preset: ObjectPreset) -> RodSpec:
     """The rod of a 1D preset.
 
@@ -114,7 +121,10 @@ def rod_xml(spec: RodSpec, solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0
     contact = (f'condim="3" solimp="{" ".join(f"{v:.6g}" for v in solimp)}" friction="{pr.friction:.4g} 0.005 0.0001" '
                f'contype="{OBJECT_BIT}" conaffinity="{STATIC_BIT | FINGER_BITS["right"]}"')
     joint = f'<joint type="ball" stiffness="{k:.6g}" damping="{damping:.6g}" armature="{armature:.6g}"/>'
-    xml = f'<body name="{ROD_NAME}_{n}" pos="{ds:.9g} 0 0"/>'
+    tip_rgba = " ".join(f"{c / 255:.4g}" for c in pr.tip_colour_rgb) + " 1"
+    tip = (f'<geom name="{ROD_NAME}_tip" type="sphere" size="{TIP_RADIUS_M:.6g}" mass="0" rgba="{tip_rgba}" '
+           'contype="0" conaffinity="0" group="1"/>')
+    xml = f'<body name="{ROD_NAME}_{n}" pos="{ds:.9g} 0 0">{tip}</body>'
     for i in range(n - 1, -1, -1):
         head = '<freejoint/>' if i == 0 else joint
         pos = "0 0 0.5" if i == 0 else f"{ds:.9g} 0 0"

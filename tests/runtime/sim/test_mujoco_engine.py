@@ -243,3 +243,29 @@ def test_chain_qpos_lays_the_capsule_chain_through_the_layout(env):
     # and in the compiled scene: consecutive rod bodies are ds apart, vertex 0 at the held end
     gaps = np.linalg.norm(np.diff(env.rod_points(), axis=0), axis=1)
     np.testing.assert_allclose(gaps, env.spec.spacing_m, rtol=1e-6)
+
+
+def test_the_free_end_carries_its_tip_marker_seen_only_by_the_top_camera(env):
+    """The rod's far end has a visual tip (the preset's tip colour): no contacts, no mass, not in the pad's view."""
+    from vitac.runtime.sim.mujoco.objects import ROD_NAME, TIP_RADIUS_M
+
+    env.reset(0)
+    m, d = env.model, env.data
+    tip = m.geom(f"{ROD_NAME}_tip")
+    assert int(tip.contype[0]) == 0 and int(tip.conaffinity[0]) == 0
+    assert int(tip.group[0]) == 1                                      # the group tactile_depth() hides
+    np.testing.assert_allclose(tip.size[0], TIP_RADIUS_M)
+    np.testing.assert_allclose(tip.rgba[:3], np.array(env.preset.tip_colour_rgb) / 255.0, atol=1e-3)
+    np.testing.assert_allclose(d.geom_xpos[tip.id], env.rod_points()[-1], atol=1e-9)
+    rod_bodies = [m.body(f"{ROD_NAME}_{i}").id for i in range(env.spec.vertices)]
+    np.testing.assert_allclose(sum(m.body_mass[b] for b in rod_bodies), env.spec.mass_kg, rtol=1e-9)
+    shown = env.render_top(480, 480)
+    rgba = m.geom_rgba[tip.id].copy()
+    m.geom_rgba[tip.id, 3] = 0.0
+    try:
+        hidden = env.render_top(480, 480)
+    finally:
+        m.geom_rgba[tip.id] = rgba
+    changed = np.abs(shown.astype(int) - hidden.astype(int)).max(axis=2) > 30
+    # a 12 mm disc is ~8 px across at 480 px per 0.72 m: dozens of pixels, unless the arm hides it
+    assert changed.sum() > 20
