@@ -76,7 +76,11 @@ def main() -> None:
     for path in list_episodes(args.episodes):
         with Episode.open(path) as ep:
             obj = ep.meta.object
-            ratio = float(ep.meta.extra["preset"]["length_m"]) / get_preset(obj).length_m
+            traced = (ep.meta.extra or {}).get("preset", {}).get("length_m")
+            if traced is None or ep.labels is None:
+                raise SystemExit(f"{path}: not a labelled simulator demonstration (needs meta.extra.preset.length_m "
+                                 f"and completion labels; write them with vitac sim collect)")
+            ratio = float(traced) / get_preset(obj).length_m
             for name, pol in policies.items():
                 truth, pred = replay_completion(pol, ep, args.every)
                 fig = episode_figures(truth, pred, args.threshold)

@@ -246,7 +246,7 @@ def test_chain_qpos_lays_the_capsule_chain_through_the_layout(env):
 
 
 def test_the_free_end_carries_its_tip_marker_seen_only_by_the_top_camera(env):
-    """The rod's far end has a visual tip (the preset's tip colour): no contacts, no mass, not in the pad's view."""
+    """The rod's far end has a visual tip (the preset's tip colour): no contacts, no mass, in the group the pad hides."""
     from vitac.runtime.sim.mujoco.objects import ROD_NAME, TIP_RADIUS_M
 
     env.reset(0)
