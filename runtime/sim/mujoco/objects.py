@@ -107,13 +107,18 @@ def bending_stiffness_nm_rad(spec: RodSpec) -> float:
     return spec.physics.young_pa * math.pi * spec.radius_m ** 4 / (4.0 * spec.spacing_m)
 
 
+def _rgba_attr(rgb: tuple[int, int, int]) -> str:
+    """MJCF ``rgba`` of an opaque 0-255 RGB colour."""
+    return " ".join(f"{c / 255:.4g}" for c in rgb) + " 1"
+
+
 def rod_xml(spec: RodSpec, solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0.5, 2.0)) -> str:
     """Worldbody MJCF of the straight rod (rest shape), compiled at ``z = 0.5`` along world ``x``.
 
     ``solimp``: contact impedance (:attr:`MujocoConfig.pinch_solimp`).
     """
     pr, ph = spec.preset, spec.physics
-    rgba = " ".join(f"{c / 255:.4g}" for c in pr.colour_rgb) + " 1"
+    rgba = _rgba_attr(pr.colour_rgb)
     n, ds, r = spec.vertices - 1, spec.spacing_m, spec.radius_m
     k = bending_stiffness_nm_rad(spec)
     armature = k / ph.bending_mode_rad_s ** 2
@@ -121,8 +126,8 @@ def rod_xml(spec: RodSpec, solimp: tuple[float, ...] = (0.9999, 0.9999, 0.001, 0
     contact = (f'condim="3" solimp="{" ".join(f"{v:.6g}" for v in solimp)}" friction="{pr.friction:.4g} 0.005 0.0001" '
                f'contype="{OBJECT_BIT}" conaffinity="{STATIC_BIT | FINGER_BITS["right"]}"')
     joint = f'<joint type="ball" stiffness="{k:.6g}" damping="{damping:.6g}" armature="{armature:.6g}"/>'
-    tip_rgba = " ".join(f"{c / 255:.4g}" for c in pr.tip_colour_rgb) + " 1"
-    tip = (f'<geom name="{ROD_NAME}_tip" type="sphere" size="{TIP_RADIUS_M:.6g}" mass="0" rgba="{tip_rgba}" '
+    tip = (f'<geom name="{ROD_NAME}_tip" type="sphere" size="{TIP_RADIUS_M:.6g}" mass="0" '
+           f'rgba="{_rgba_attr(pr.tip_colour_rgb)}" '
            'contype="0" conaffinity="0" group="1"/>')
     xml = f'<body name="{ROD_NAME}_{n}" pos="{ds:.9g} 0 0">{tip}</body>'
     for i in range(n - 1, -1, -1):
