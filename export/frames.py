@@ -66,8 +66,8 @@ def episode_frames(data_dir: str | Path, preprocessing: dict[str, dict[str, Any]
             jitter = rng.uniform(-0.5, 0.5, n) * (t / max(n, 1))
             for i in np.clip(np.round(base + jitter), 0, t - 1).astype(int):
                 out.append((path.name, np.asarray(ep.qpos[i], np.float32),
-                            pre["top"].apply(ep.image("top", int(i))),
-                            pre["tactile"].apply(ep.image("tactile", int(i)))))
+                            *(pre[cam].episode_image(lambda j, cam=cam: ep.image(cam, j), int(i))
+                              for cam in ("top", "tactile"))))
     return out
 
 

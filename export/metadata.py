@@ -56,7 +56,7 @@ def build_metadata(*, policy_config: dict[str, Any], train_config: dict[str, Any
         policy_config: ``PolicyConfig.model_dump()`` (state space, chunk size, fps, input sizes...).
         train_config: ``TrainConfig.model_dump()`` ({} when the checkpoint has none).
         preprocessing: camera -> ``ImagePreprocessing.model_dump()``; its ``size`` (width,
-            height) [px] is the graph's image input size.
+            height) [px] is the graph's image input size (twice as wide with ``start_frame``).
         stats: ``state_mean``, ``state_std``, ``action_mean``, ``action_std`` (16,) raw units,
             exactly the values the graph uses.
         precision: ``fp32`` | ``fp16`` | ``int8``.
@@ -79,6 +79,10 @@ def build_metadata(*, policy_config: dict[str, Any], train_config: dict[str, Any
         pre["size"] = [width, height]
         if pre.get("crop") is not None:
             pre["crop"] = [int(v) for v in pre["crop"]]
+        if pre.get("start_frame"):  # the graph takes the run's first frame beside the current one
+            width *= 2
+        else:  # the paper's one frame: written as before, so a runtime older than the key still reads it
+            pre.pop("start_frame", None)
         cameras[cam] = {"preprocessing": pre, "height": height, "width": width}
     return ModelMetadata(
         fps=float(policy_config.get("fps", 30.0)),

@@ -215,6 +215,7 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     from vitac.export.onnx_export import IR_VERSION, OPSET, export_onnx
     from vitac.export.verify import verify_session
     from vitac.export.wrapper import InferenceWrapper
+    from vitac.runtime.preprocessing import ImagePreprocessing
 
     options = options or ExportOptions()
     steps = steps or Steps(_n_steps(options), options.quiet)
@@ -222,8 +223,9 @@ def build_export(model: Any, policy_config: Any, stats: Any, extra: dict[str, An
     pc = policy_config.model_dump(mode="json")
     preprocessing = dict(extra.get("preprocessing") or {})
     for cam, key in (("top", "top_size"), ("tactile", "tactile_size")):
-        preprocessing.setdefault(cam, {"crop": None, "size": list(pc[key]), "interpolation": "area"})
-    shapes = {"top": (pc["top_size"][1], pc["top_size"][0], 3), "tactile": (pc["tactile_size"][1], pc["tactile_size"][0], 3)}
+        preprocessing.setdefault(cam, {"crop": None, "size": list(pc[key]), "interpolation": "area",
+                                       "start_frame": cam == "top" and bool(pc.get("top_start_frame"))})
+    shapes = {cam: ImagePreprocessing.model_validate(preprocessing[cam]).input_shape() for cam in ("top", "tactile")}
     data_dir = options.data_dir or extra.get("data_dir")
     if options.precision == "int8" and data_dir is None:
         raise ConfigError("data", None, "int8 quantization is calibrated on episode frames: pass --data DIR")

@@ -101,7 +101,8 @@ class CameraMetadata(_Doc):
 
     Attributes:
         preprocessing: ``ImagePreprocessing.model_dump()`` (crop ``(x, y, width, height)``
-            [px] in the source frame, output ``size (width, height)`` [px], interpolation).
+            [px] in the source frame, output ``size (width, height)`` [px], interpolation,
+            ``start_frame``: the graph takes the run's first frame beside the current one).
         height: image rows the graph takes [px].
         width: image columns the graph takes [px].
     """
@@ -113,9 +114,13 @@ class CameraMetadata(_Doc):
     @model_validator(mode="after")
     def _size_matches_preprocessing(self) -> "CameraMetadata":
         size = self.preprocessing.get("size")
-        if size is not None and (int(size[0]), int(size[1])) != (self.width, self.height):
-            raise ValueError(f"preprocessing size (width, height) {tuple(size)} does not match "
-                             f"the graph input (width {self.width}, height {self.height})")
+        if size is not None:
+            # with the start frame the graph takes two frames side by side (ImagePreprocessing.input_size)
+            wide = 2 if self.preprocessing.get("start_frame") else 1
+            if (wide * int(size[0]), int(size[1])) != (self.width, self.height):
+                beside = " twice as wide, start frame beside" if wide == 2 else ""
+                raise ValueError(f"preprocessing size (width, height) {tuple(size)}{beside} does not match "
+                                 f"the graph input (width {self.width}, height {self.height})")
         if self.height <= 0 or self.width <= 0:
             raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
         return self

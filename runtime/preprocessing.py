@@ -9,9 +9,16 @@ Images are RGB ``uint8 (H, W, 3)`` in and out (channel order R, G, B, as the cam
 episode files deliver them); pixel ``u`` = column, ``v`` = row, pixel centres at integers.
 Resizing follows OpenCV's pixel-centre convention, so a source pixel maps to the output by
 ``u_out = (u_src - x + 0.5) * width_out / width_crop - 0.5`` (:meth:`source_to_output_px`).
+
+With ``start_frame`` the network input is two processed frames side by side, the current
+one left and the run's first one right (:meth:`network_image`): a policy that sees one frame
+loses an object's free end once the wrist covers it, and the trace's first frame shows the
+whole object (issue 17, the MuJoCo rods). The caller keeps the start frame: the controller
+for a run, the training set and ``vitac replay`` as frame 0 of the episode.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import cv2
@@ -34,11 +41,14 @@ class ImagePreprocessing(ConfigModel):
         interpolation: ``"area"`` (``cv2.INTER_AREA``, the right filter for shrinking; when
             enlarging it falls back to ``cv2.INTER_LINEAR``) or ``"linear"``
             (``cv2.INTER_LINEAR`` always).
+        start_frame: the network takes this frame and the run's first frame side by side,
+            ``(height, 2 * width, 3)`` (:meth:`network_image`); False = the frame alone.
     """
 
     crop: tuple[int, int, int, int] | None = None
     size: tuple[int, int] = (480, 480)
     interpolation: Literal["area", "linear"] = "area"
+    start_frame: bool = False
 
     @field_validator("crop")
     @classmethod
@@ -77,6 +87,15 @@ class ImagePreprocessing(ConfigModel):
     def output_shape(self) -> tuple[int, int, int]:
         """Shape of :meth:`apply`'s result, ``(height, width, 3)``."""
         return self.size[1], self.size[0], 3
+
+    @property
+    def input_size(self) -> tuple[int, int]:
+        """``(width, height)`` [px] of the network's image: ``size``, twice as wide with ``start_frame``."""
+        return (2 * self.size[0] if self.start_frame else self.size[0]), self.size[1]
+
+    def input_shape(self) -> tuple[int, int, int]:
+        """Shape of :meth:`network_image`'s result, ``(height, width, 3)`` of :attr:`input_size`."""
+        return self.input_size[1], self.input_size[0], 3
 
     def source_to_output_px(self, uv: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
         """Source pixel(s) ``(..., 2)`` [px] -> output pixel(s) of :meth:`apply` on ``image_shape``."""
@@ -118,9 +137,36 @@ class ImagePreprocessing(ConfigModel):
         flag = cv2.INTER_AREA if (self.interpolation == "area" and shrinking) else cv2.INTER_LINEAR
         return cv2.resize(patch, (out_w, out_h), interpolation=flag)
 
+    def network_image(self, frame: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+        """The network's image from processed frames (outputs of :meth:`apply`).
+
+        Without ``start_frame`` it is ``frame`` itself (``start`` is not read); with it,
+        ``[frame | start]`` along the width, ``start`` being the run's first processed frame.
+
+        Raises:
+            InputError: ``start`` missing, or either image not of :meth:`output_shape`.
+        """
+        if not self.start_frame:
+            return frame
+        want = self.output_shape()
+        for name, image in (("frame", frame), ("start", start)):
+            if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.shape != want:
+                raise InputError(name, f"a processed uint8 frame {want} (the model takes the run's first frame "
+                                 f"beside the current one)", describe_array(image))
+        return np.concatenate([frame, start], axis=1)
+
+    def episode_image(self, read: Callable[[int], np.ndarray], t: int) -> np.ndarray:
+        """The network's image at frame ``t`` of a recording; ``read(i)`` gives raw frame ``i``.
+
+        Frame 0 is the start frame: a recording begins where its run began.
+        """
+        frame = self.apply(read(t))
+        return self.network_image(frame, self.apply(read(0)) if self.start_frame else None)
+
     # ------------------------------------------------------------------ serialisation
     def to_metadata(self) -> dict[str, Any]:
-        """JSON-ready settings (for the ONNX metadata): ``{"crop": [...] | None, "size": [...], "interpolation": ...}``."""
+        """JSON-ready settings (for the ONNX metadata): ``{"crop": [...] | None, "size": [...], "interpolation": ...,
+        "start_frame": bool}``."""
         return self.model_dump(mode="json")
 
     @classmethod

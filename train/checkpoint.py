@@ -159,8 +159,14 @@ def read_checkpoint_json(path: str | Path) -> dict[str, Any]:
     return doc
 
 
+#: PolicyConfig fields added after checkpoints were first written, with the value that means what the
+#: code did before them: a checkpoint without the key loads with that value.
+ADDED_POLICY_FIELDS: dict[str, Any] = {"top_start_frame": False}
+
+
 def _policy_config(path: Path, data: dict[str, Any]) -> PolicyConfig:
     known = set(PolicyConfig.model_fields)
+    data = {**{k: v for k, v in ADDED_POLICY_FIELDS.items() if k not in data}, **data}
     unknown, missing = sorted(set(data) - known), sorted(known - set(data))
     if unknown or missing:
         diffs = [f"policy.{k}: in checkpoint, unknown to this code" for k in unknown] + \

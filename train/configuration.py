@@ -61,6 +61,11 @@ class PolicyConfig(ConfigModel):
             small sim config does; an un-normalised random ResNet trains poorly).
         use_vae: the CVAE encoder (ACT); off = deterministic, z = 0 always, no KL.
         use_vision / use_tactile / use_completion_head: Table I ablation switches.
+        top_start_frame: the top backbone reads the current frame and the run's first frame
+            side by side, ``(top_size[1], 2 * top_size[0])`` (not in the paper: a head that
+            sees one frame loses the rods' free end under the wrist, and the first frame of
+            the trace shows the whole object; issue 17). The top preprocessing carries it
+            (``start_frame``) so the robot composes the same image.
     """
 
     state_space: Literal["cartesian", "joint"] = "cartesian"
@@ -85,6 +90,7 @@ class PolicyConfig(ConfigModel):
     use_vision: bool = True
     use_tactile: bool = True
     use_completion_head: bool = True
+    top_start_frame: bool = False
 
     @model_validator(mode="after")
     def _check(self) -> "PolicyConfig":
@@ -262,12 +268,20 @@ class TrainConfig(ConfigModel):
             if size != sizes[camera]:
                 raise ValueError(f"data.preprocessing.{camera}.size {size} differs from policy.{camera}_size "
                                  f"{sizes[camera]}: the network input must be the preprocessing output")
+            start = bool(prep.get("start_frame", False))
+            if start != (camera == "top" and self.policy.top_start_frame):
+                raise ValueError(f"data.preprocessing.{camera}.start_frame {start} disagrees with "
+                                 f"policy.top_start_frame {self.policy.top_start_frame}: set the policy's switch "
+                                 f"(only the top camera takes a start frame)")
         return self
 
     def preprocessing_for(self, camera: str) -> dict[str, Any]:
-        """The preprocessing dict of ``camera`` (whole frame resized to the input size by default)."""
+        """The preprocessing dict of ``camera`` (whole frame resized to the input size by default;
+        the top camera's ``start_frame`` is ``policy.top_start_frame``)."""
         size = self.policy.top_size if camera == "top" else self.policy.tactile_size
-        return dict(self.data.preprocessing.get(camera) or {"crop": None, "size": size, "interpolation": "area"})
+        start = camera == "top" and self.policy.top_start_frame
+        return dict(self.data.preprocessing.get(camera)
+                    or {"crop": None, "size": size, "interpolation": "area", "start_frame": start})
 
 
 def _paper() -> dict[str, Any]:

@@ -7,7 +7,8 @@ A sample at start frame ``t`` of an episode of ``T`` frames is::
     action_is_pad  (k,)      bool     True where t + j >= T
     centre_weight  (k,)      float32  w_{t+j+shift} (eq. 4; the last frame's past the end)
     completion     (k,)      float32  I_{t+j} (eq. 8; the episode's last value past the end)
-    top, tactile   (H, W, 3) uint8    preprocessed frames at t (runtime's ImagePreprocessing)
+    top, tactile   (H, W, 3) uint8    preprocessed frames at t (runtime's ImagePreprocessing);
+                                      with ``start_frame``, (H, 2W, 3): frame t | frame 0
 
 Images stay uint8 HWC: a batch ``(B, H, W, 3)`` permuted to ``(B, 3, H, W)`` *is* the
 channels-last layout the convolutions want, and scaling/jitter/ImageNet normalisation
@@ -179,6 +180,8 @@ class ChunkDataset(torch.utils.data.Dataset):
             self.fixed_starts = [int(rng.integers(0, len(self.episodes[i // self.spe]))) for i in range(len(self))]
         self._norm = [(stats.normalise_state(e.state), stats.normalise_action(e.action)) for e in self.episodes]
         self._sizes = {cam: tuple(_preprocessor(preprocessing[cam]).size) for cam in self.cameras}
+        self._start_frame = {cam: cam in self.cameras and bool(preprocessing[cam].get("start_frame"))
+                             for cam in ("top", "tactile")}
         self._open: dict[Path, Any] = {}
         self._preps: dict[str, Any] = {}
 
@@ -190,9 +193,12 @@ class ChunkDataset(torch.utils.data.Dataset):
             return e.images[cam][t]
         if e.path not in self._open:  # one handle per process (DataLoader workers open their own)
             self._open[e.path] = Episode.open(e.path)
+        return self._prep(cam).apply(self._open[e.path].image(cam, t))
+
+    def _prep(self, cam: str):  # noqa: ANN202 - ImagePreprocessing
         if cam not in self._preps:
             self._preps[cam] = _preprocessor(self.preprocessing[cam])
-        return self._preps[cam].apply(self._open[e.path].image(cam, t))
+        return self._preps[cam]
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         e = self.episodes[i // self.spe]
@@ -213,7 +219,10 @@ class ChunkDataset(torch.utils.data.Dataset):
         }
         for cam in ("top", "tactile"):
             if cam in self.cameras:
-                sample[cam] = torch.from_numpy(np.ascontiguousarray(self._image(e, cam, t)))
+                image = self._image(e, cam, t)
+                if self._start_frame[cam]:  # frame 0 is where the run began (ImagePreprocessing.network_image)
+                    image = self._prep(cam).network_image(image, self._image(e, cam, 0))
+                sample[cam] = torch.from_numpy(np.ascontiguousarray(image))
             else:
                 sample[cam] = torch.zeros(1, 1, 3, dtype=torch.uint8)
         return sample

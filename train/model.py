@@ -20,6 +20,7 @@ Inference entry point (what export traces)::
 
     actions_hat, completion_hat = model(state_norm, top, tactile)
     # state_norm (B, 16); top (B, 3, H_top, W_top); tactile (B, 3, H_tac, W_tac)
+    # (with top_start_frame, top is (B, 3, H_top, 2·W_top): the run's first frame on the right)
     # -> actions_hat (B, k, 16) normalised; completion_hat (B, k) in [0, 1],
     #    or None when the policy has no completion head (Table I "w/o Task Loss").
 
@@ -108,7 +109,8 @@ class ViTacACT(nn.Module):
         c = self.config
         if state.dim() != 2 or state.shape[1] != c.state_dim:
             raise InputError("state", f"(B, {c.state_dim})", describe_array(state))
-        for name, img, (w, h), used in (("top", top, c.top_size, c.use_vision),
+        top_w = c.top_size[0] * (2 if c.top_start_frame else 1)  # the start frame beside the current one
+        for name, img, (w, h), used in (("top", top, (top_w, c.top_size[1]), c.use_vision),
                                          ("tactile", tactile, c.tactile_size, c.use_tactile)):
             if used and (img.dim() != 4 or tuple(img.shape[1:]) != (3, h, w) or img.shape[0] != state.shape[0]):
                 raise InputError(name, f"float (B={state.shape[0]}, 3, {h}, {w})", describe_array(img))

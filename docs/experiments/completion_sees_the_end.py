@@ -41,8 +41,8 @@ def replay_completion(policy: OnnxPolicy, episode: Episode, every: int) -> tuple
     idx = np.arange(0, len(episode), max(1, every))
     pred = np.empty(len(idx))
     for j, t in enumerate(idx):
-        top = pre["top"].apply(episode.image("top", int(t)))
-        tactile = pre["tactile"].apply(episode.image("tactile", int(t)))
+        top, tactile = (pre[cam].episode_image(lambda i, cam=cam: episode.image(cam, i), int(t))
+                        for cam in ("top", "tactile"))
         pred[j] = float(np.asarray(policy.predict(qpos[t], top, tactile).completion)[0])
     return truth[idx], pred
 

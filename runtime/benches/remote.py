@@ -102,7 +102,8 @@ def round_trip_figures(model: str | Path, label: str, repeats: int, threads: int
     local = OnnxPolicy.load(model, OnnxPolicyConfig(providers=["cpu"], intra_op_threads=threads))
     h, w, _ = local.image_shapes["top"]
     top, tactile = _frames(max(h, w))
-    top, tactile = local.preprocessing["top"].apply(top), local.preprocessing["tactile"].apply(tactile)
+    top, tactile = (local.preprocessing[cam].episode_image(lambda _, img=img: img, 1)  # its own start frame
+                    for cam, img in (("top", top), ("tactile", tactile)))
     state = np.asarray(local.model_metadata.normalisation.state_mean, np.float32)
     out: list[dict[str, Any]] = []
     with ServerProcess(model, threads) as server:

@@ -61,7 +61,8 @@ class PolicySource(ActionSource):
         fps: the run's policy rate [Hz].
         executor: where async inference runs; None = sync (inline) inference.
         preprocessing: camera name -> the model's crop/resize (``apply(image)``); a camera
-            without one is passed as captured.
+            without one is passed as captured. A camera whose model takes the start frame
+            (``start_frame``) gets the run's first processed frame beside each new one.
     """
 
     def __init__(self, policy: Policy, config: ControllerConfig, fps: float, executor: InferenceExecutor | None,
@@ -80,6 +81,8 @@ class PolicySource(ActionSource):
                                   probe_from=config.fresh_stop_from if fresh else None)
         self.compute_samples: list[float] = []
         self._prime_submitted = False
+        #: camera -> the run's first processed frame (cameras whose model takes it; kept from ``begin``).
+        self._start_frames: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------ ActionSource
     def begin(self) -> None:
@@ -89,6 +92,7 @@ class PolicySource(ActionSource):
         self.policy.reset()
         self.compute_samples = []
         self._prime_submitted = False
+        self._start_frames = {}
 
     def prime(self, observation: Observation) -> SourceStep:
         """The first inference, submitted once; its chunk's action 0 starts the run."""
@@ -155,7 +159,13 @@ class PolicySource(ActionSource):
         for name in ("top", "tactile"):
             pre = self.preprocessing.get(name)
             image = frames[name].image
-            images[name] = pre.apply(image) if pre is not None else image
+            if pre is None:
+                images[name] = image
+                continue
+            image = pre.apply(image)
+            if pre.start_frame:  # the run's first request sees its own frame beside itself
+                image = pre.network_image(image, self._start_frames.setdefault(name, image))
+            images[name] = image
         frame_time = min(frames["top"].timestamp, frames["tactile"].timestamp)
         return InferenceRequest(step=self._chunk_start(observation, frame_time), time=observation.now,
                                 frame_time=frame_time, state=observation.state_vector.astype(np.float32),

@@ -100,11 +100,8 @@ def replay_episode(episode, policy: Policy, every: int = 1, max_frames: int | No
         acc.setdefault(name, []).append(np.atleast_1d(np.asarray(v, float)))
 
     for t in idx:
-        top, tactile = episode.image("top", t), episode.image("tactile", t)
-        if "top" in pre:
-            top = pre["top"].apply(top)
-        if "tactile" in pre:
-            tactile = pre["tactile"].apply(tactile)
+        top, tactile = (pre[cam].episode_image(lambda i, cam=cam: episode.image(cam, i), t) if cam in pre
+                        else episode.image(cam, t) for cam in ("top", "tactile"))
         out = policy.predict(qpos[t].astype(np.float32), top, tactile)
         a_hat, c_hat = np.asarray(out.actions, float), np.asarray(out.completion, float)
         k = min(len(a_hat), n - t)

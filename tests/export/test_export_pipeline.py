@@ -15,9 +15,10 @@ from vitac.export.frames import episode_frames
 from vitac.export.pipeline import ExportOptions, build_export, resolve_checkpoint
 from vitac.export.synthetic import write_synthetic_episodes
 from vitac.export.wrapper import InferenceWrapper
-from vitac.runtime.errors import ConfigError
+from vitac.runtime.errors import ConfigError, InputError
 from vitac.runtime.model_metadata import METADATA_KEY, SCHEMA_KEY, SCHEMA_VERSION, parse_metadata_props
 from vitac.runtime.policy import OnnxPolicy, OnnxPolicyConfig
+from vitac.runtime.preprocessing import ImagePreprocessing
 from vitac.runtime.spaces import CARTESIAN_NAMES
 from vitac.train.checkpoint import load_checkpoint, save_checkpoint
 from vitac.train.configuration import preset
@@ -76,6 +77,36 @@ def test_export_matches_pytorch_on_episode_frames(setup, exported):
     assert np.abs(completion - ref_c.numpy()).max() <= 1e-4
 
 
+def test_a_start_frame_model_exports_twice_as_wide_top_input_and_matches_pytorch(setup, tmp_path):
+    """``policy.top_start_frame``: the graph's top input is ``[frame t | frame 0]`` (96 x 192), the metadata
+    says so, and onnxruntime matches PyTorch on episode frames composed the way training composes them."""
+    torch.manual_seed(1)
+    cfg = preset("small", {"policy.top_start_frame": True})
+    model = ViTacACT(cfg.policy).eval()
+    rng = np.random.default_rng(0)
+    states = [0.3 + 0.05 * rng.standard_normal((40, 16))]
+    stats = NormalisationStats.from_arrays(states, [s + 0.001 for s in states])
+    save_checkpoint(tmp_path / "run" / "checkpoints" / "best", model, stats,
+                    preprocessing={c: cfg.preprocessing_for(c) for c in ("top", "tactile")},
+                    train_config=cfg.model_dump(mode="json"), dataset_fingerprint="sha256:abc")
+    out = tmp_path / "start.onnx"
+    assert main(["export", str(tmp_path / "run"), "--out", str(out), "--data", str(setup["episodes"]), "--quiet"]) == 0
+    policy = OnnxPolicy.load(out, CPU)
+    assert policy.image_shapes["top"] == (96, 192, 3) and policy.image_shapes["tactile"] == (96, 96, 3)
+    assert policy.preprocessing["top"].start_frame and not policy.preprocessing["tactile"].start_frame
+    wrapper, _, extra = _reference(tmp_path / "run" / "checkpoints" / "best")
+    frames = episode_frames(setup["episodes"], extra["preprocessing"], 3, seed=3)
+    state, top, tactile = (np.stack([f[i] for f in frames]) for i in (1, 2, 3))
+    assert top.shape == (3, 96, 192, 3)
+    actions, completion = policy.predict_batch(state, top, tactile)
+    with torch.no_grad():
+        ref_a, ref_c = wrapper(torch.from_numpy(state), torch.from_numpy(top), torch.from_numpy(tactile))
+    assert np.abs((actions - ref_a.numpy()) / stats.action_std).max() <= 1e-4
+    assert np.abs(completion - ref_c.numpy()).max() <= 1e-4
+    with pytest.raises(InputError, match="top"):
+        policy.predict(state[0], top[0][:, :96], tactile[0])  # one frame without its start frame
+
+
 def test_file_is_one_self_contained_opset17_ir8_graph(exported):
     """The file has opset 17, IR 8, no external data, dynamic batch, and the contract's I/O names."""
     model = onnx.load(str(exported), load_external_data=False)
@@ -100,7 +131,10 @@ def test_metadata_round_trips_checkpoint_facts(setup, exported):
     assert md.fps == 30.0 and md.chunk_size == 30 and md.state_space == "cartesian"
     assert md.state_names == list(CARTESIAN_NAMES) == md.action_names
     for cam in ("top", "tactile"):
-        assert md.cameras[cam].preprocessing == json.loads(json.dumps(extra["preprocessing"][cam]))
+        # the same settings; a one-frame model's file leaves out ``start_frame: false`` (older runtimes read it)
+        written = ImagePreprocessing.model_validate(md.cameras[cam].preprocessing)
+        assert written == ImagePreprocessing.model_validate(extra["preprocessing"][cam])
+        assert "start_frame" not in md.cameras[cam].preprocessing
         assert (md.cameras[cam].width, md.cameras[cam].height) == (96, 96)
     np.testing.assert_allclose(md.normalisation.action_std, stats.action_std, rtol=1e-6)
     np.testing.assert_allclose(md.normalisation.state_mean, stats.state_mean, rtol=1e-6)

@@ -70,6 +70,24 @@ def test_inconsistent_documents_are_refused():
             parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(doc)})
 
 
+def test_a_start_frame_camera_is_twice_as_wide_as_its_resize():
+    """With ``start_frame`` the graph's top input is two resized frames wide, and one wide is refused."""
+    stats = {k: np.full(16, 0.5 if k.endswith("std") else 0.1) for k in
+             ("state_mean", "state_std", "action_mean", "action_std")}
+    pre = {"top": {"crop": None, "size": [64, 48], "interpolation": "area", "start_frame": True},
+           "tactile": {"crop": None, "size": [64, 48], "interpolation": "area", "start_frame": False}}
+    meta = build_metadata(policy_config={"chunk_size": 20}, train_config={}, preprocessing=pre, stats=stats,
+                          precision="fp32", opset=17, ir_version=8, source="ckpt", dataset_fingerprint=None,
+                          exporter="torchscript", torch_version="x")
+    assert (meta.cameras["top"].width, meta.cameras["top"].height) == (128, 48)
+    assert meta.cameras["tactile"].width == 64
+    assert "start_frame" not in meta.cameras["tactile"].preprocessing  # one frame: written as before the key
+    doc = json.loads(meta.to_json())
+    doc["cameras"]["top"]["width"] = 64
+    with pytest.raises(MetadataError, match="twice as wide"):
+        parse_metadata_props({SCHEMA_KEY: SCHEMA_VERSION, METADATA_KEY: json.dumps(doc)})
+
+
 def test_additive_keys_are_accepted_within_a_schema_version():
     """An extra key from a newer exporter of the same schema is kept, not refused (the versioning rule)."""
     doc = _doc(future_key={"x": 1})

@@ -105,3 +105,25 @@ def test_settings_round_trip_through_json_metadata():
     img = _image()
     np.testing.assert_array_equal(back.apply(img), pre.apply(img))
     assert ImagePreprocessing.from_metadata(ImagePreprocessing().to_metadata()) == ImagePreprocessing()
+
+
+def test_start_frame_puts_the_runs_first_frame_beside_the_current_one():
+    """``network_image`` is ``[frame | start]`` (H, 2W, 3); without ``start_frame`` it is the frame itself."""
+    pre = ImagePreprocessing(size=(64, 48), start_frame=True)
+    assert pre.input_size == (128, 48) and pre.input_shape() == (48, 128, 3) and pre.output_shape() == (48, 64, 3)
+    frames = [_image(seed=s) for s in range(3)]
+    out = pre.network_image(pre.apply(frames[2]), pre.apply(frames[0]))
+    assert out.shape == (48, 128, 3) and out.dtype == np.uint8
+    np.testing.assert_array_equal(out[:, :64], pre.apply(frames[2]))
+    np.testing.assert_array_equal(out[:, 64:], pre.apply(frames[0]))
+    np.testing.assert_array_equal(pre.episode_image(lambda i: frames[i], 2), out)  # frame 0 is the start
+    with pytest.raises(InputError, match="start"):
+        pre.network_image(pre.apply(frames[2]))
+    with pytest.raises(InputError, match="start"):
+        pre.network_image(pre.apply(frames[2]), frames[0])  # unprocessed
+    single = ImagePreprocessing(size=(64, 48))
+    assert single.input_size == (64, 48)
+    one = single.apply(frames[1])
+    assert single.network_image(one, None) is one
+    back = ImagePreprocessing.from_metadata(json.loads(json.dumps(pre.to_metadata())))
+    assert back == pre and back.start_frame

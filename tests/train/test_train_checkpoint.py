@@ -65,6 +65,16 @@ def test_unknown_and_missing_config_keys_are_named(tmp_path):
     assert len(exc.value.differences) == 2
 
 
+def test_a_checkpoint_from_before_the_start_frame_loads_as_one_frame(tmp_path):
+    """A policy key added later (``top_start_frame``) may be absent: it loads with the old behaviour."""
+    path, model, cfg, _ = _saved(tmp_path)
+    doc = json.loads((path / "checkpoint.json").read_text())
+    del doc["policy"]["top_start_frame"]
+    (path / "checkpoint.json").write_text(json.dumps(doc))
+    _, policy, _, _ = load_checkpoint(path)
+    assert policy == cfg.policy and policy.top_start_frame is False
+
+
 def test_expected_config_differences_are_named(tmp_path):
     """load_checkpoint(expected=...) lists every differing key with both values."""
     path, _, cfg, _ = _saved(tmp_path)

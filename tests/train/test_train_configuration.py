@@ -50,6 +50,19 @@ def test_preprocessing_size_must_match_network_input():
     assert tuple(c.preprocessing_for("tactile")["size"]) == (96, 96)
 
 
+def test_start_frame_switch_reaches_the_top_preprocessing_and_must_agree():
+    """``policy.top_start_frame`` sets the top camera's ``start_frame``; a disagreeing one is refused."""
+    c = preset("small", {"policy.top_start_frame": True})
+    assert c.preprocessing_for("top")["start_frame"] is True
+    assert c.preprocessing_for("tactile")["start_frame"] is False
+    assert preset("small").preprocessing_for("top")["start_frame"] is False
+    with pytest.raises(ConfigError, match="start_frame"):
+        preset("small", {"data.preprocessing": {"top": {"size": (96, 96), "start_frame": True}}})
+    with pytest.raises(ConfigError, match="start_frame"):
+        preset("small", {"policy.top_start_frame": True,
+                         "data.preprocessing": {"tactile": {"size": (96, 96), "start_frame": True}}})
+
+
 def test_every_table1_ablation_is_a_valid_override():
     """Each Table I row applies cleanly and flips exactly its switch."""
     base = preset("small")

@@ -119,3 +119,19 @@ def test_fingerprint_changes_with_data(tmp_path):
     ea, eb = (load_episode(p, "cartesian", PREP, (), False) for p in (a, b))
     assert dataset_fingerprint([ea]) == dataset_fingerprint([ea])
     assert dataset_fingerprint([ea]) != dataset_fingerprint([eb])
+
+
+@pytest.mark.parametrize("cache", [True, False])
+def test_start_frame_sample_is_frame_t_beside_frame_0(synthetic_data, cache):
+    """With ``start_frame`` the top image is ``[frame t | frame 0]``; the tactile stays one frame."""
+    prep = {"top": {**PREP["top"], "start_frame": True}, "tactile": PREP["tactile"]}
+    paths = sorted(synthetic_data.glob("*.hdf5"))
+    eps = [load_episode(p, "cartesian", prep, ("top", "tactile"), cache) for p in paths]
+    stats = NormalisationStats.from_arrays([e.state for e in eps], [e.action for e in eps])
+    ds = ChunkDataset(eps, stats, 8, prep, ("top", "tactile"), fixed_seed=3)
+    plain, _, _ = _dataset(paths, cache=True)
+    s, t0, t5 = _at(ds, 1, 5), _at(plain, 1, 0), _at(plain, 1, 5)
+    assert s["top"].shape == (32, 64, 3) and s["tactile"].shape == (32, 32, 3)
+    np.testing.assert_array_equal(s["top"][:, :32].numpy(), t5["top"].numpy())
+    np.testing.assert_array_equal(s["top"][:, 32:].numpy(), t0["top"].numpy())
+    assert not np.array_equal(t0["top"].numpy(), t5["top"].numpy())  # the halves are different frames

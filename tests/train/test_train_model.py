@@ -128,6 +128,22 @@ def test_check_inputs_names_bad_tensor():
         model.check_inputs(s[:, :15], t, ta)
 
 
+def test_start_frame_model_reads_both_halves_of_a_double_width_top_image():
+    """With ``top_start_frame`` the top input is (B, 3, H, 2W); the start half changes the chunk."""
+    model, cfg = _model(**{"policy.top_start_frame": True})
+    s, t, ta = _inputs(cfg)
+    with pytest.raises(InputError, match="top.*64"):
+        model.check_inputs(s, t, ta)  # one frame wide: the start frame is missing
+    wide = torch.cat([t, torch.randn_like(t)], dim=3)
+    model.check_inputs(s, wide, ta)
+    other = wide.clone()
+    other[..., cfg.top_size[0]:] = torch.randn_like(t)  # same current frame, another start frame
+    with torch.no_grad():
+        a0, c0 = model(s, wide, ta)
+        a1, c1 = model(s, other, ta)
+    assert a0.shape == (2, cfg.chunk_size, 16) and not torch.allclose(a0, a1)
+
+
 def test_resnet18_parameter_names_match_torchvision():
     """Trunk names follow torchvision (conv1, bn1, layerN.M.convK, layerN.0.downsample.{0,1})."""
     names = set(ResNet18(64, "batch").state_dict())

@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 
 
-def export_small_model(out: Path, start_state: np.ndarray) -> Path:
-    """Write ``out`` (.onnx): the small preset, random weights (seed 0), actions ~ start_state +- a few 0.1 mm (std floored at 1e-4)."""
+def export_small_model(out: Path, start_state: np.ndarray, overrides: dict | None = None) -> Path:
+    """Write ``out`` (.onnx): the small preset (with ``overrides``, dotted keys), random weights (seed 0),
+    actions ~ start_state +- a few 0.1 mm (std floored at 1e-4)."""
     import torch
 
     from vitac.export.pipeline import ExportOptions, build_export, write_model
@@ -16,7 +17,7 @@ def export_small_model(out: Path, start_state: np.ndarray) -> Path:
     from vitac.train.normalisation import NormalisationStats
 
     torch.manual_seed(0)
-    cfg = preset("small")
+    cfg = preset("small", overrides)
     model = ViTacACT(cfg.policy).eval()
     rng = np.random.default_rng(0)
     states = [np.asarray(start_state, float) + 1e-4 * rng.standard_normal((40, 16))]

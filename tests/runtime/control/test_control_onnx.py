@@ -85,3 +85,60 @@ def test_bench_control_prints_one_json_document_with_every_mode(small_onnx, caps
     speeds = {r["name"]: r["median"] for r in doc["results"] if r["name"].startswith("streamed_tcp_speed_max_")}
     assert len(speeds) == 4 and max(speeds.values()) <= 0.4 * (1 + 1e-6)  # both requests, both TCPs
     assert "stream_guard_cost_per_tick" in names
+
+
+def test_a_start_frame_model_sees_each_runs_first_frame_beside_the_current_one(tmp_path, capsys):
+    """``policy.top_start_frame``: every inference of a run gets ``[current | the run's first frame]``,
+    a new run takes its own first frame, and `vitac replay` (frame 0 of the episode) reproduces the run."""
+    import json
+
+    from vitac.cli import main
+
+    probe = build_sim_controller("cable", policy="expert", episodes_dir=tmp_path / "probe", realtime=False,
+                                 image_size=IMAGE, tactile_size=TACTILE)
+    state = probe.plant.robot.read_state()
+    start = np.concatenate([probe.kin.ee_pose(state.joint_positions), state.gripper])
+    probe.close()
+    model = export_small_model(tmp_path / "start.onnx", start, {"policy.top_start_frame": True})
+    c = build_sim_controller("cable", model=model, episodes_dir=tmp_path, realtime=False, image_size=IMAGE,
+                             tactile_size=TACTILE, config={"sim_inference_latency_s": 0.1},
+                             onnx_config={"providers": ["cpu"], "warmup_runs": 1})
+    h, w2, _ = c.policy.image_shapes["top"]
+    w = w2 // 2
+    assert c.policy.preprocessing["top"].start_frame and w2 == 2 * c.policy.preprocessing["top"].size[0]
+    seen: list[np.ndarray] = []
+    predict = c.policy.predict
+
+    def recording(state, top, tactile):
+        seen.append(top.copy())
+        return predict(state, top, tactile)
+
+    c.policy.predict = recording
+    runs = []
+    for _ in range(2):
+        first = len(seen)
+        s = c.run_episode(TraceParams(max_duration_s=1.0), timeout=120)
+        runs.append((s, seen[first:]))
+    c.close()
+    for s, tops in runs:
+        assert len(tops) >= 2 and all(t.shape == (h, w2, 3) for t in tops)
+        np.testing.assert_array_equal(tops[0][:, w:], tops[0][:, :w])  # the first request is its own start
+        for t in tops[1:]:
+            np.testing.assert_array_equal(t[:, w:], tops[0][:, :w])
+        assert any(not np.array_equal(t[:, :w], tops[0][:, :w]) for t in tops[1:])  # the current half moves
+    assert not np.array_equal(runs[0][1][0][:, w:], runs[1][1][0][:, w:])  # each run its own scene and start
+    # training and `vitac replay` take the episode's frame 0 as the start frame: it is the run's, up to the
+    # recording's JPEG (a mean 2-3 grey levels here; the other run's start differs by about 9)
+    pre = c.policy.preprocessing["top"]
+
+    def mean_abs(a, b):
+        return float(np.abs(a.astype(int) - b.astype(int)).mean())
+
+    for k, (s, tops) in enumerate(runs):
+        with Episode.open(s.path) as ep:
+            recorded = pre.episode_image(lambda i: ep.image("top", i), 0)
+        own, other = mean_abs(recorded[:, w:], tops[0][:, w:]), mean_abs(recorded[:, w:], runs[1 - k][1][0][:, w:])
+        assert own < 4.0 and own < other / 2, (own, other)
+    assert main(["replay", str(runs[0][0].path), "--model", str(model), "--every", "4", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["reproduction"]["completion_abs"]["max"] < 0.05
