@@ -79,7 +79,8 @@ def info_table(doc: dict[str, Any]) -> str:
     for cam, c in md.cameras.items():
         pre = c.preprocessing
         rows.append((f"camera {cam}", f"{c.width}x{c.height} RGB uint8; crop {pre.get('crop')}, "
-                                      f"resize {pre.get('size')} ({pre.get('interpolation')})"))
+                                      f"resize {pre.get('size')} ({pre.get('interpolation')})"
+                                      + ("; the run's first frame beside each frame" if pre.get("start_frame") else "")))
     for precision, report in (ex.verification or {}).items():
         for source, errs in report.items():
             if isinstance(errs, dict):
