@@ -268,8 +268,8 @@ class TrainConfig(ConfigModel):
             if size != sizes[camera]:
                 raise ValueError(f"data.preprocessing.{camera}.size {size} differs from policy.{camera}_size "
                                  f"{sizes[camera]}: the network input must be the preprocessing output")
-            start = bool(prep.get("start_frame", False))
-            if start != (camera == "top" and self.policy.top_start_frame):
+            start = prep.get("start_frame")  # absent: follows the policy (preprocessing_for)
+            if start is not None and bool(start) != (camera == "top" and self.policy.top_start_frame):
                 raise ValueError(f"data.preprocessing.{camera}.start_frame {start} disagrees with "
                                  f"policy.top_start_frame {self.policy.top_start_frame}: set the policy's switch "
                                  f"(only the top camera takes a start frame)")
@@ -279,9 +279,9 @@ class TrainConfig(ConfigModel):
         """The preprocessing dict of ``camera`` (whole frame resized to the input size by default;
         the top camera's ``start_frame`` is ``policy.top_start_frame``)."""
         size = self.policy.top_size if camera == "top" else self.policy.tactile_size
-        start = camera == "top" and self.policy.top_start_frame
-        return dict(self.data.preprocessing.get(camera)
-                    or {"crop": None, "size": size, "interpolation": "area", "start_frame": start})
+        out = dict(self.data.preprocessing.get(camera) or {"crop": None, "size": size, "interpolation": "area"})
+        out.setdefault("start_frame", camera == "top" and self.policy.top_start_frame)
+        return out
 
 
 def _paper() -> dict[str, Any]:

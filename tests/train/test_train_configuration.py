@@ -56,6 +56,9 @@ def test_start_frame_switch_reaches_the_top_preprocessing_and_must_agree():
     assert c.preprocessing_for("top")["start_frame"] is True
     assert c.preprocessing_for("tactile")["start_frame"] is False
     assert preset("small").preprocessing_for("top")["start_frame"] is False
+    cropped = preset("small", {"policy.top_start_frame": True,
+                               "data.preprocessing": {"top": {"crop": [0, 0, 200, 200], "size": (96, 96)}}})
+    assert cropped.preprocessing_for("top")["start_frame"] is True  # a custom crop follows the switch
     with pytest.raises(ConfigError, match="start_frame"):
         preset("small", {"data.preprocessing": {"top": {"size": (96, 96), "start_frame": True}}})
     with pytest.raises(ConfigError, match="start_frame"):
