@@ -95,6 +95,9 @@ class ActionToJoints:
             CollisionModel(kinematics, table_z_m=config.table_z_m) if config.collision_margin_m is not None else None)
         #: the smallest clearance of the targets of this run (None before one is checked).
         self.min_clearance: CollisionReport | None = None
+        #: with ``start_anchor_s``: measured minus first-action TCP positions (14,) [m] (None before it).
+        self.start_offset: np.ndarray | None = None
+        self._anchor_steps = 0
 
     def reset(self, q_measured: np.ndarray, gripper: np.ndarray) -> None:
         """Start of a run: the previous command is the measured state (the holding arm holds it)."""
@@ -104,6 +107,7 @@ class ActionToJoints:
         self._hold_pose = self._prev_pose.copy()
         self._gripper0 = np.asarray(gripper, dtype=float).copy()
         self.min_clearance = None
+        self.start_offset, self._anchor_steps = None, 0
 
     @property
     def previous_q(self) -> np.ndarray:
@@ -219,6 +223,23 @@ class ActionToJoints:
         pose[7:10] += u * short * share["right"]
         return True
 
+    def _anchored(self, target: np.ndarray, ahead: int = 0) -> np.ndarray:
+        """``start_anchor_s``: TCP targets (14,) shifted by the start offset, fading linearly to zero.
+
+        The offset is fixed by the run's first action (measured minus commanded TCP positions),
+        its weight is ``max(0, 1 - n dt / start_anchor_s)`` at the ``n``-th mapped action
+        (``ahead`` steps further for the chunk's next action). Orientations are not shifted.
+        """
+        span = self.config.start_anchor_s
+        if span is None:
+            return target
+        if self.start_offset is None:
+            self.start_offset = np.zeros(14)
+            for off in (0, 7):
+                self.start_offset[off:off + 3] = self._prev_pose[off:off + 3] - target[off:off + 3]
+        weight = max(0.0, 1.0 - (self._anchor_steps + ahead) * self.dt / span)
+        return target + self.start_offset * weight
+
     def _feed_forward(self, q: np.ndarray, pose: np.ndarray, next_pose: np.ndarray | None) -> np.ndarray:
         dq = np.zeros(14)
         if next_pose is None:
@@ -254,6 +275,7 @@ class ActionToJoints:
         target = a[:14].copy()
         for off in (3, 10):
             target[off:off + 4] = canonical_quaternion(target[off:off + 4])
+        target = self._anchored(target)
         pose, speed, clamped = self._clamped_poses(target, self._prev_pose)
         self._check_workspace(pose)
         targets = {arm: pose_to_matrix(pose[7 * i:7 * i + 7]) for i, arm in enumerate(ARMS)
@@ -279,11 +301,12 @@ class ActionToJoints:
             try:
                 for off in (3, 10):
                     nt[off:off + 4] = canonical_quaternion(nt[off:off + 4])
-                next_pose, _, _ = self._clamped_poses(nt, pose, count=False)
+                next_pose, _, _ = self._clamped_poses(self._anchored(nt, ahead=1), pose, count=False)
             except InputError:
                 next_pose = None
         dq = self._feed_forward(q, pose, next_pose)
         self._prev_pose, self._prev_q = pose, q
+        self._anchor_steps += 1
         return JointTarget(q=q, velocity=dq, ee_pose=pose, gripper=grip, tcp_speed_mps=speed, clamped=clamped,
                            ik_position_error_m=ik.position_error_m, ik_rotation_error_rad=ik.rotation_error_rad)
 

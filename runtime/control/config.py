@@ -132,6 +132,14 @@ class ControllerConfig(ConfigModel):
             capsule check still runs on the result [m]; None = off (below the table the check
             faults). For a policy that slides along the floor its demonstrations kept (the
             MuJoCo rods: 0.021, fingertips 6 mm above the table).
+        start_anchor_s: cartesian policies: the run's first action is taken at the measured
+            TCP positions. Its offset from them (per arm, measured minus first action) is added
+            to every action and fades linearly to zero over this time [s]; None = off. Every
+            limit and check still applies to the shifted targets. Why: the policies trained on
+            the MuJoCo demonstrations put the right TCP's first action about 1 cm off its
+            measured start, up and toward the holding arm, even on their own training
+            episodes. At the tracing start the capsules are 17-19 mm apart, so the capsule
+            check faulted 39 of 120 trials of one policy on the first step (issue 17).
         table_z_m: height of the table plane in the robot base frame [m] (the collision check's
             floor; the bundled URDF's base frame has the table surface at z = 0).
         workspace_min_m: lower corner of the allowed TCP box in the robot base frame [m].
@@ -204,6 +212,7 @@ class ControllerConfig(ConfigModel):
     min_tcp_separation_m: float | None = Field(0.05, gt=0.0)
     collision_margin_m: float | None = Field(0.005, ge=0.0, le=0.1)
     min_tcp_height_m: float | None = Field(None, ge=-1.0, le=1.0)
+    start_anchor_s: float | None = Field(None, gt=0.0, le=60.0)
     table_z_m: float = Field(0.0, ge=-1.0, le=1.0)
     workspace_min_m: tuple[float, float, float] = (0.05, -0.6, 0.0)
     workspace_max_m: tuple[float, float, float] = (0.8, 0.6, 0.7)

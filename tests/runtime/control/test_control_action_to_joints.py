@@ -168,6 +168,33 @@ def test_a_table_floor_raises_low_targets_onto_it_and_the_result_is_still_checke
     assert e.value.fault.data["pair"] == ["right_fingers", "table"]
 
 
+def test_start_anchor_streams_the_measured_pose_first_and_fades_the_offset_out(kin):
+    """``start_anchor_s``: a policy whose actions sit 10 mm off the measured right TCP (the start bias
+    of the MuJoCo policies) is commanded from the measured pose; the offset fades out linearly over
+    the span, after which the actions are followed as given. Off, the first command jumps."""
+    m, q0 = _mapper(kin, start_anchor_s=0.5)  # 15 steps at 30 Hz
+    start = kin.ee_pose(q0)
+    a = _action(kin, q0)
+    a[8:10] += [0.010, 0.008]  # right TCP 10 mm toward the left arm, 8 mm up
+    offsets = []
+    for _ in range(20):
+        t = m.map(a, a)
+        offsets.append(t.ee_pose[7:10] - start[7:10])
+    offsets = np.array(offsets) * 1e3
+    np.testing.assert_allclose(offsets[0], 0.0, atol=1e-9)  # the first command is the measured pose
+    np.testing.assert_allclose(m.start_offset[8:10], [-0.010, -0.008])
+    np.testing.assert_allclose(m.start_offset[:3], 0.0, atol=1e-12)  # the left arm was where it was told
+    np.testing.assert_allclose(offsets[:16, 1:], np.outer(np.arange(16) / 15, [10.0, 8.0]), atol=1e-6)
+    np.testing.assert_allclose(offsets[16:, 1:], [[10.0, 8.0]] * 4, atol=1e-6)
+    assert np.all(np.diff(offsets[:, 1]) >= 0)
+    plain, _ = _mapper(kin)
+    np.testing.assert_allclose((plain.map(a).ee_pose[8:10] - start[8:10]) * 1e3, [10.0, 8.0], atol=1e-6)
+    m.reset(q0, np.zeros(2))  # a new run measures its own offset
+    assert m.start_offset is None
+    assert m.map(_action(kin, q0)).ee_pose[8] == pytest.approx(start[8])
+    np.testing.assert_allclose(m.start_offset, 0.0, atol=1e-12)
+
+
 def test_collision_check_faults_a_joint_space_target_with_the_elbows_together(kin):
     """Joint space: a target with the elbows together faults ``collision``; the free ready posture passes."""
     crossed = np.array([2.101, -0.563, -2.11, -1.25, -2.903, -1.309, -2.895,      # elbows together, found
