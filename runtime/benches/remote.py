@@ -102,8 +102,12 @@ def round_trip_figures(model: str | Path, label: str, repeats: int, threads: int
     local = OnnxPolicy.load(model, OnnxPolicyConfig(providers=["cpu"], intra_op_threads=threads))
     h, w, _ = local.image_shapes["top"]
     top, tactile = _frames(max(h, w))
-    top, tactile = (local.preprocessing[cam].episode_image(lambda _, img=img: img, 1)  # its own start frame
-                    for cam, img in (("top", top), ("tactile", tactile)))
+    images = {}
+    for cam, img in (("top", top), ("tactile", tactile)):
+        pre = local.preprocessing[cam]
+        frame = pre.apply(img)
+        images[cam] = pre.network_image(frame, frame)  # a start-frame model: the frame is its own start
+    top, tactile = images["top"], images["tactile"]
     state = np.asarray(local.model_metadata.normalisation.state_mean, np.float32)
     out: list[dict[str, Any]] = []
     with ServerProcess(model, threads) as server:
