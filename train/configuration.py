@@ -204,6 +204,12 @@ class DataConfig(ConfigModel):
             ``T × H × W × 6`` bytes per episode) or read them from the file each time.
         num_workers: DataLoader worker processes (0 = in the training process).
         std_floor: lower bound on the per-element std used for normalisation.
+        start_share: share of training starts drawn from each episode's first
+            ``start_window_s`` seconds (0 = uniform, as ACT). Not in the paper: a run's first
+            action is sent from rest, with no closed loop yet to correct it, and the start is
+            what the MuJoCo policies fit worst (docs/simulator-mujoco.md, session 10).
+            Validation starts stay uniform.
+        start_window_s: that window [s].
     """
 
     preprocessing: dict[str, dict[str, Any]] = Field(default_factory=dict)
@@ -212,6 +218,8 @@ class DataConfig(ConfigModel):
     cache_images: bool = True
     num_workers: int = Field(0, ge=0)
     std_floor: float = Field(1e-2, gt=0)
+    start_share: float = Field(0.0, ge=0.0, lt=1.0)
+    start_window_s: float = Field(1.0, gt=0.0)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
 
 

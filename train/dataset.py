@@ -56,6 +56,7 @@ class EpisodeArrays:
         path: the file. state, action: (T, 16) float32 in the policy's state space.
         centre_weight, completion: (T,) float32 labels.
         images: camera -> (T, H, W, 3) uint8 preprocessed frames, or None (read on demand).
+        fps: the episode's frame rate [Hz] (``DataConfig.start_window_s`` counts in frames of it).
     """
 
     path: Path
@@ -64,6 +65,7 @@ class EpisodeArrays:
     centre_weight: np.ndarray
     completion: np.ndarray
     images: dict[str, np.ndarray] | None
+    fps: float = 30.0
 
     def __len__(self) -> int:
         return int(self.state.shape[0])
@@ -112,7 +114,7 @@ def load_episode(path: str | Path, state_space: str, preprocessing: dict[str, di
                 images[cam] = np.ascontiguousarray(np.stack(frames))
         return EpisodeArrays(Path(path), np.asarray(state, np.float32), np.asarray(action, np.float32),
                              np.asarray(ep.labels.centre_weight, np.float32),
-                             np.asarray(ep.labels.completion, np.float32), images)
+                             np.asarray(ep.labels.completion, np.float32), images, float(ep.meta.fps))
 
 
 def split_episodes(paths: Sequence[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
@@ -165,15 +167,27 @@ class ChunkDataset(torch.utils.data.Dataset):
         centre_weight_shift: ``w`` index shift (LossConfig).
         fixed_seed: None = fresh random starts every pass (training); an int = the same
             starts every pass (validation, so the best checkpoint compares like with like).
+        start_share: with fresh starts, the probability that a start is drawn uniformly from
+            the episode's first ``start_window_s`` seconds instead of from all of it (0 = ACT's
+            uniform starts). The window then holds ``p + (1 - p)·W/T`` of the samples, for
+            ``p`` = start_share, ``W`` window frames and ``T`` episode frames. Fixed starts
+            (validation) stay uniform.
+        start_window_s: that window [s], in frames of each episode's ``fps``.
     """
 
     def __init__(self, episodes: Sequence[EpisodeArrays], stats: NormalisationStats, chunk_size: int,
                  preprocessing: dict[str, dict[str, Any]], cameras: Sequence[str], samples_per_episode: int = 1,
-                 centre_weight_shift: int = 0, fixed_seed: int | None = None):
+                 centre_weight_shift: int = 0, fixed_seed: int | None = None, start_share: float = 0.0,
+                 start_window_s: float = 1.0):
         self.episodes = list(episodes)
         self.stats, self.k = stats, int(chunk_size)
         self.preprocessing, self.cameras = preprocessing, tuple(cameras)
         self.spe, self.shift = int(samples_per_episode), int(centre_weight_shift)
+        if not 0.0 <= start_share < 1.0 or start_window_s <= 0:
+            raise ConfigError("data.start_share", f"{start_share} (window {start_window_s} s)",
+                              "a share in [0, 1) and a window > 0 s")
+        self.start_share = float(start_share)
+        self._windows = [max(1, min(len(e), round(start_window_s * e.fps))) for e in self.episodes]
         self.fixed_starts = None
         if fixed_seed is not None:
             rng = np.random.default_rng(fixed_seed)
@@ -187,6 +201,12 @@ class ChunkDataset(torch.utils.data.Dataset):
 
     def __len__(self) -> int:
         return len(self.episodes) * self.spe
+
+    def _random_start(self, episode: int) -> int:
+        """A fresh start: from the first window with probability ``start_share``, else uniform."""
+        if self.start_share > 0 and float(torch.rand(())) < self.start_share:
+            return int(torch.randint(0, self._windows[episode], ()).item())
+        return int(torch.randint(0, len(self.episodes[episode]), ()).item())
 
     def _image(self, e: EpisodeArrays, cam: str, t: int) -> np.ndarray:
         if e.images is not None and cam in e.images:
@@ -203,7 +223,7 @@ class ChunkDataset(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         e = self.episodes[i // self.spe]
         n = len(e)
-        t = self.fixed_starts[i] if self.fixed_starts is not None else int(torch.randint(0, n, ()).item())
+        t = self.fixed_starts[i] if self.fixed_starts is not None else self._random_start(i // self.spe)
         state, action = self._norm[i // self.spe]
         idx = np.arange(t, t + self.k)
         valid = idx < n

@@ -250,7 +250,8 @@ class Trainer:
         d = config.data
         common = dict(stats=self.stats, chunk_size=p.chunk_size, preprocessing=self.preprocessing,
                       cameras=cameras, centre_weight_shift=config.loss.centre_weight_shift)
-        self.train_set = ChunkDataset(self.train_episodes, samples_per_episode=d.samples_per_episode, **common)
+        self.train_set = ChunkDataset(self.train_episodes, samples_per_episode=d.samples_per_episode,
+                                      start_share=d.start_share, start_window_s=d.start_window_s, **common)
         self.val_set = ChunkDataset(self.val_episodes, samples_per_episode=d.samples_per_episode,
                                     fixed_seed=config.seed + 1, **common) if self.val_episodes else None
         self.train_sampler = torch.utils.data.DistributedSampler(

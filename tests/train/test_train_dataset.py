@@ -71,6 +71,46 @@ def test_training_starts_are_random_and_validation_starts_fixed(synthetic_data):
     assert torch.equal(val[2]["state"], val[2]["state"])
 
 
+def _start_of(sample, ep, stats) -> int:
+    """The start frame ``t`` of a sample: the row of the episode's normalised state it carries."""
+    rows = stats.normalise_state(ep.state)
+    return int(np.argmin(np.abs(rows - sample["state"].numpy()).sum(axis=1)))
+
+
+@pytest.mark.parametrize("share", [0.0, 0.5])
+def test_start_share_draws_that_share_from_the_first_window(synthetic_data, share):
+    """With start_share p and a 0.2 s window (6 of 40 frames at 30 fps), p + (1 - p)·6/40 of the
+    fresh starts fall in frames 0-5, every frame of the window is drawn, and the fixed
+    (validation) starts are the uniform ones."""
+    paths = sorted(synthetic_data.glob("*.hdf5"))
+    eps = [load_episode(p, "cartesian", PREP, ("top", "tactile"), True) for p in paths]
+    stats = NormalisationStats.from_arrays([e.state for e in eps], [e.action for e in eps], "cartesian")
+    make = dict(stats=stats, chunk_size=8, preprocessing=PREP, cameras=("top", "tactile"), samples_per_episode=1,
+                start_share=share, start_window_s=0.2)
+    train = ChunkDataset(eps, fixed_seed=None, **make)
+    torch.manual_seed(0)
+    starts = np.array([_start_of(train[1], eps[1], stats) for _ in range(2000)])
+    expected = share + (1 - share) * 6 / 40
+    assert abs(np.mean(starts < 6) - expected) < 0.05
+    assert set(starts[starts < 6]) == set(range(6))
+    assert starts.max() > 30  # the rest of the episode is still drawn
+    val = ChunkDataset(eps, fixed_seed=7, **make)
+    uniform = ChunkDataset(eps, fixed_seed=7, **{**make, "start_share": 0.0})
+    assert val.fixed_starts == uniform.fixed_starts
+
+
+@pytest.mark.parametrize("share, window", [(1.0, 1.0), (-0.1, 1.0), (0.5, 0.0)])
+def test_bad_start_share_is_refused_naming_the_field(synthetic_data, share, window):
+    """A share outside [0, 1) or an empty window is a ConfigError naming data.start_share."""
+    from vitac.runtime.errors import ConfigError
+
+    paths = sorted(synthetic_data.glob("*.hdf5"))[:1]
+    eps = [load_episode(p, "cartesian", PREP, ("top", "tactile"), True) for p in paths]
+    stats = NormalisationStats.from_arrays([e.state for e in eps], [e.action for e in eps], "cartesian")
+    with pytest.raises(ConfigError, match="data.start_share"):
+        ChunkDataset(eps, stats, 8, PREP, ("top", "tactile"), start_share=share, start_window_s=window)
+
+
 def test_lazy_images_equal_cached_images(synthetic_data):
     """Reading frames from the file on demand gives the same pixels as the in-memory cache."""
     paths = sorted(synthetic_data.glob("*.hdf5"))[:1]

@@ -142,3 +142,14 @@ def test_compiled_training_follows_eager_training_and_saves_plain_checkpoints(sy
     assert compiled == pytest.approx(eager, rel=1e-4)
     model, _, _, _ = load_checkpoint(tmp_path / "compiled" / "checkpoints" / "last")
     assert not any(k.startswith("_orig_mod") for k in model.state_dict())
+
+
+def test_start_share_reaches_the_training_starts_only(synthetic_data, tmp_path):
+    """data.start_share / start_window_s set the training set's start draw; validation stays uniform."""
+    cfg = tiny_config(**{"data.start_share": 0.6, "data.start_window_s": 0.5})
+    trainer = Trainer(cfg, synthetic_data, tmp_path / "run", progress=False)
+    try:
+        assert trainer.train_set.start_share == 0.6 and trainer.train_set._windows == [15] * len(trainer.train_episodes)
+        assert trainer.val_set.start_share == 0.0
+    finally:
+        trainer.close()
