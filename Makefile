@@ -5,7 +5,7 @@ RUNTIME_VENV := .venv-runtime
 # CPU build on these machines' local disk; a different spec may pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: test demo setup setup-runtime system-deps sim-model sim-model-mujoco ablation clean lerobot-venv
+.PHONY: test demo setup setup-runtime system-deps sim-model sim-model-mujoco ablation ablation-mujoco clean lerobot-venv
 
 # -qq on the editable installs: setuptools prints an "Editable installation" notice for every
 # package-dir-mapped editable install (vitac.runtime -> runtime/); errors still show.
@@ -56,6 +56,16 @@ demo: $(RUNTIME_VENV)/.installed
 ABLATION_ARGS ?= --collect-seed 100 --epochs 400
 ablation: $(VENV)/.installed
 	$(VENV)/bin/python -m vitac.train.ablation --out ablation $(ABLATION_ARGS)
+
+# The same on the MuJoCo physics engine (issue 17), with sim-model-mujoco's recipe: 20 demos per seen
+# object, the expert's failures set aside, 500 epochs, the controller's table floor in the evaluation,
+# 25 trials x 4 objects = 100 per variant. About 5 h on this 2-core machine (from the steps timed in
+# sessions 7-9: 25 min to collect, ~30 min to train and ~17 min to evaluate a variant); a reduced run:
+#   make ablation-mujoco ABLATION_MJ_ARGS="--episodes 2 --epochs 2 --trials 1 --image-size 64 --variants ours,no_tactile"
+ABLATION_MJ_ARGS ?= --episodes 20 --epochs 500 --trials 25
+ablation-mujoco: $(VENV)/.installed
+	$(VENV)/bin/python -m vitac.train.ablation --out ablation-mujoco --engine mujoco --collect-seed 100 \
+	  --set-aside-failures --eval-set min_tcp_height_m=0.021 --max-duration 40 --workers 2 $(ABLATION_MJ_ARGS)
 
 # The bundled simulator policy, produced with the project's own commands only:
 # 25 scripted-expert demos per seen object -> `small` training -> verified ONNX export ->

@@ -20,6 +20,11 @@ Variants (paper Table I, :data:`vitac.train.configuration.ABLATIONS`): ``ours``,
 ``no_centre_loss`` (plain L1 instead of the centre-weighted L1, eq. 5), ``no_task_loss``
 (no completion head, eq. 9-10: the run stops at the maximum duration).
 
+On the MuJoCo physics engine (issue 17, docs/simulator-mujoco.md): ``--engine mujoco``
+collects and evaluates there, ``--set-aside-failures`` trains on the expert's successful
+demonstrations only, and ``--eval-set min_tcp_height_m=0.021`` gives the evaluation the
+controller's table floor, as ``make sim-model-mujoco`` does (``make ablation-mujoco``).
+
 Cost: the ``small`` preset trains 100 demonstrations in about half an hour on a 2-core CPU,
 so the full CPU run takes hours. Reduced runs: ``--episodes``, ``--epochs``, ``--trials``,
 ``--image-size``, ``--max-duration``, ``--variants``. Steps whose output exists are skipped
@@ -129,7 +134,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
                   max_duration_s: float | None = None, workers: int = 1, device: str | None = None,
                   batch_size: int | None = None, exporter: str = "dynamo",
                   extra_train: Sequence[str] = (), collect_seed: int | None = None,
-                  length_jitter: float = 0.0) -> AblationPlan:
+                  length_jitter: float = 0.0, engine: str = "geometric", set_aside_failures: bool = False,
+                  eval_set: Sequence[str] = ()) -> AblationPlan:
     """Build (not run) the ablation's commands.
 
     Args:
@@ -156,12 +162,21 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
             collects with 100, so ``--collect-seed 100`` trains on the bundled policy's data).
         length_jitter: ``vitac sim collect --length-jitter`` (0: the preset lengths, as
             ``make sim-model``).
+        engine: the simulator of the collection and the evaluation, ``geometric`` or ``mujoco``.
+        set_aside_failures: ``vitac sim collect --set-aside-failures`` (train on the expert's
+            successes only).
+        eval_set: controller settings of the evaluation (``KEY=VALUE``, ``vitac eval --set``).
 
     Raises:
         InputError: unknown variants or config, non-positive counts.
     """
     if config not in ("small", "paper"):
         raise InputError("--config", "'small' or 'paper'", repr(config))
+    if engine not in ("geometric", "mujoco"):
+        raise InputError("--engine", "'geometric' or 'mujoco'", repr(engine))
+    bad_set = [kv for kv in eval_set if "=" not in kv or not kv.split("=", 1)[0]]
+    if bad_set:
+        raise InputError("--eval-set", "KEY=VALUE (a ControllerConfig field)", repr(bad_set))
     for name, value in (("--episodes", episodes), ("--trials", trials), ("--workers", workers)):
         if int(value) < 1:
             raise InputError(name, ">= 1", repr(value))
@@ -178,7 +193,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
     steps = [Step("collect", ("sim", "collect", "--out", str(data), "--objects", objects, "--episodes",
                               str(episodes), "--seed", str(seed if collect_seed is None else collect_seed),
                               "--image-size", str(render), "--length-jitter", f"{length_jitter:g}", "--workers",
-                              str(workers), "--no-progress"), data / "collect.done")]
+                              str(workers), "--engine", engine, "--no-progress")
+                   + (("--set-aside-failures",) if set_aside_failures else ()), data / "collect.done")]
     for v in names:
         run_dir = out / "runs" / v
         train = ["train", "--data", str(data), "--out", str(run_dir), "--config", config, "--seed", str(seed),
@@ -199,8 +215,10 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
         steps.append(Step(f"export:{v}", ("export", str(run_dir), "--out", str(model), "--data", str(data),
                                           "--exporter", exporter, "--quiet"), model))
         ev = ["eval", "--model", str(model), "--objects", objects, "--trials", str(trials), "--seed", str(seed),
-              "--workers", str(workers), "--image-size", str(render), "--out", str(out / "eval" / f"{v}.json"),
-              "--no-progress"]
+              "--workers", str(workers), "--image-size", str(render), "--engine", engine,
+              "--out", str(out / "eval" / f"{v}.json"), "--no-progress"]
+        for kv in eval_set:
+            ev += ["--set", kv]
         if max_duration_s is not None:
             ev += ["--max-duration", str(max_duration_s)]
         steps.append(Step(f"eval:{v}", tuple(ev), out / "eval" / f"{v}.json"))
@@ -208,7 +226,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
                 "trials": trials, "seed": seed, "config": config, "image_size": net, "collect_size": render,
                 "max_duration_s": max_duration_s, "workers": workers, "device": device, "batch_size": batch_size,
                 "exporter": exporter, "extra_train": list(extra_train),
-                "collect_seed": seed if collect_seed is None else collect_seed, "length_jitter": length_jitter}
+                "collect_seed": seed if collect_seed is None else collect_seed, "length_jitter": length_jitter,
+                "engine": engine, "set_aside_failures": set_aside_failures, "eval_set": list(eval_set)}
     return AblationPlan(out, names, tuple(steps), settings)
 
 
@@ -273,6 +292,12 @@ def format_ablation_table(results: Mapping[str, Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+_ENGINE_NOTE = {
+    "geometric": "Simulator ground truth (mechanism-level simulator, not a physics engine), not the real robot.",
+    "mujoco": "Simulator ground truth from the MuJoCo physics engine (docs/simulator-mujoco.md), not the real robot.",
+}
+
+
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(text)
@@ -308,7 +333,7 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
           format_ablation_table(results), "",
           "Success rate with the Wilson 95 % interval; failure columns are counts over the trials; success time "
           "over successful trials (mean ± sd); completion ratio ||p_T - p_0|| / L over all trials (mean ± sd). "
-          "Simulator ground truth (mechanism-level simulator, not a physics engine), not the real robot.", ""]
+          + _ENGINE_NOTE.get(s.get("engine", "geometric"), "Simulator ground truth, not the real robot."), ""]
     for v, doc in results.items():
         objs = doc.get("objects", {})
         if objs:
@@ -327,7 +352,8 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
 
         try:
             written["plot"] = plot_outcomes({VARIANT_LABELS.get(v, v): d["overall"] for v, d in results.items()},
-                                            out / "ablation.png", title="Ablation (Table I) in simulation")
+                                            out / "ablation.png", title="Ablation (Table I) in simulation"
+                                            + (" (MuJoCo)" if s.get("engine") == "mujoco" else ""))
         except PlotUnavailable as exc:
             print(f"ablation: no figure: {exc}", file=sys.stderr)
     return written
@@ -358,6 +384,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="base seed of the demonstrations (default: --seed; make sim-model uses 100)")
     parser.add_argument("--length-jitter", type=float, default=0.0,
                         help="vitac sim collect --length-jitter (default 0, as make sim-model)")
+    parser.add_argument("--engine", choices=["geometric", "mujoco"], default="geometric",
+                        help="simulator of the collection and the evaluation (default geometric)")
+    parser.add_argument("--set-aside-failures", action="store_true",
+                        help="train on the expert's successful demonstrations only (vitac sim collect flag)")
+    parser.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="controller setting of the evaluation (repeatable), e.g. min_tcp_height_m=0.021")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     parser.add_argument("--force", action="store_true", help="redo steps whose output exists")
 
@@ -370,7 +402,8 @@ def run(args: argparse.Namespace) -> int:
                          image_size=args.image_size, collect_size=args.collect_size, max_duration_s=args.max_duration,
                          workers=args.workers, device=args.device, batch_size=args.batch_size,
                          exporter=args.exporter, extra_train=args.train_arg, collect_seed=args.collect_seed,
-                         length_jitter=args.length_jitter)
+                         length_jitter=args.length_jitter, engine=args.engine,
+                         set_aside_failures=args.set_aside_failures, eval_set=args.eval_set)
     if args.dry_run:
         for step in plan.steps:
             print(step.shell())

@@ -31,6 +31,31 @@ def test_dry_run_prints_one_collection_and_four_steps_per_variant_in_table_order
     assert not list(tmp_path.iterdir())  # a dry run writes nothing
 
 
+def test_mujoco_plan_collects_and_evaluates_on_that_engine(capsys, tmp_path):
+    """--engine mujoco reaches the collection and every evaluation, with the set-aside and the
+    evaluation's controller settings; the default plan stays on the geometric engine."""
+    assert main(["--dry-run", "--out", str(tmp_path), "--engine", "mujoco", "--set-aside-failures",
+                 "--eval-set", "min_tcp_height_m=0.021", "--eval-set", "completion_threshold=0.97",
+                 "--variants", "no_tactile,ours"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert "--engine mujoco" in lines[0] and lines[0].endswith("--set-aside-failures")
+    evals = [ln for ln in lines if ln.startswith("vitac eval")]
+    assert len(evals) == 2
+    assert all("--engine mujoco" in ln and "--set min_tcp_height_m=0.021 --set completion_threshold=0.97" in ln
+               for ln in evals)
+    plan = plan_ablation(tmp_path, variants="ours")
+    assert "--engine geometric" in plan.steps[0].shell() and "--set-aside-failures" not in plan.steps[0].shell()
+    assert "--set " not in plan.steps[-1].shell() and plan.settings["engine"] == "geometric"
+
+
+def test_plan_refuses_an_unknown_engine_and_a_setting_without_a_value(tmp_path):
+    """An engine other than geometric/mujoco and an --eval-set without KEY=VALUE are InputErrors naming the option."""
+    with pytest.raises(InputError, match="--engine"):
+        plan_ablation(tmp_path, engine="bullet")
+    with pytest.raises(InputError, match="--eval-set"):
+        plan_ablation(tmp_path, eval_set=["min_tcp_height_m"])
+
+
 def test_variants_are_the_training_ablation_switches():
     """Every non-'ours' variant names a switch of train/configuration.ABLATIONS, and all five are covered."""
     assert {s for s in VARIANTS.values() if s} == set(ABLATIONS)
@@ -74,9 +99,17 @@ def test_outputs_hold_the_table_results_and_figure(tmp_path):
     lo, hi = wilson_interval(6, 8)
     assert f"| **Ours** | 75.0% [{100 * lo:.1f}, {100 * hi:.1f}] | 0/8 | 0/8 | 0/8 | 2/8 |" in table
     assert "| w/o Tactile | 37.5%" in table
+    assert "mechanism-level simulator" in table
     doc = json.loads(Path(written["results"]).read_text())
     assert list(doc["variants"]) == ["no_tactile", "ours"]
     assert doc["variants"]["ours"]["overall"]["counts"]["success"] == 6
     assert doc["variants"]["ours"]["commands"] == ["vitac train ..."]
     assert Path(written["plot"]).read_bytes()[:4] == b"\x89PNG"
     assert format_ablation_table(results).splitlines()[0].startswith("| Methods | Success rate (Wilson 95% CI)")
+
+
+def test_a_mujoco_table_says_which_engine_it_comes_from(tmp_path):
+    """The table's note names the MuJoCo physics engine when the settings say so."""
+    written = write_outputs(tmp_path, {"ours": _doc(5)}, {"objects": "seen", "engine": "mujoco"}, plot=False)
+    table = Path(written["table"]).read_text()
+    assert "MuJoCo physics engine" in table and "mechanism-level" not in table
