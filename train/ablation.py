@@ -329,7 +329,7 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
           f"Evaluation: {', '.join(f'{VARIANT_LABELS.get(v, v)} n={k}' for v, k in n.items())} trials "
           f"(objects {s.get('objects', '?')}, seed {s.get('seed', '?')}); training: preset {s.get('config', '?')}, "
           f"{s.get('episodes', '?')} demonstrations per object, epochs {s.get('epochs') or 'preset'}, "
-          f"image {s.get('image_size', '?')} px.", "",
+          f"image {s.get('image_size', '?')} px; {s.get('engine', 'geometric')} engine.", "",
           format_ablation_table(results), "",
           "Success rate with the Wilson 95 % interval; failure columns are counts over the trials; success time "
           "over successful trials (mean ± sd); completion ratio ||p_T - p_0|| / L over all trials (mean ± sd). "

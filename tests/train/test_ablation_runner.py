@@ -112,4 +112,4 @@ def test_a_mujoco_table_says_which_engine_it_comes_from(tmp_path):
     """The table's note names the MuJoCo physics engine when the settings say so."""
     written = write_outputs(tmp_path, {"ours": _doc(5)}, {"objects": "seen", "engine": "mujoco"}, plot=False)
     table = Path(written["table"]).read_text()
-    assert "MuJoCo physics engine" in table and "mechanism-level" not in table
+    assert "MuJoCo physics engine" in table and "mechanism-level" not in table and "mujoco engine." in table
