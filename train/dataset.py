@@ -183,9 +183,10 @@ class ChunkDataset(torch.utils.data.Dataset):
         self.stats, self.k = stats, int(chunk_size)
         self.preprocessing, self.cameras = preprocessing, tuple(cameras)
         self.spe, self.shift = int(samples_per_episode), int(centre_weight_shift)
-        if not 0.0 <= start_share < 1.0 or start_window_s <= 0:
-            raise ConfigError("data.start_share", f"{start_share} (window {start_window_s} s)",
-                              "a share in [0, 1) and a window > 0 s")
+        if not 0.0 <= start_share < 1.0:
+            raise ConfigError("data.start_share", start_share, "a share in [0, 1)")
+        if start_window_s <= 0:
+            raise ConfigError("data.start_window_s", start_window_s, "a window > 0 s")
         self.start_share = float(start_share)
         self._windows = [max(1, min(len(e), round(start_window_s * e.fps))) for e in self.episodes]
         self.fixed_starts = None

@@ -99,15 +99,16 @@ def test_start_share_draws_that_share_from_the_first_window(synthetic_data, shar
     assert val.fixed_starts == uniform.fixed_starts
 
 
-@pytest.mark.parametrize("share, window", [(1.0, 1.0), (-0.1, 1.0), (0.5, 0.0)])
-def test_bad_start_share_is_refused_naming_the_field(synthetic_data, share, window):
-    """A share outside [0, 1) or an empty window is a ConfigError naming data.start_share."""
+@pytest.mark.parametrize("share, window, field", [(1.0, 1.0, "data.start_share"), (-0.1, 1.0, "data.start_share"),
+                                                  (0.5, 0.0, "data.start_window_s")])
+def test_bad_start_share_is_refused_naming_the_field(synthetic_data, share, window, field):
+    """A share outside [0, 1) or an empty window is a ConfigError naming its field."""
     from vitac.runtime.errors import ConfigError
 
     paths = sorted(synthetic_data.glob("*.hdf5"))[:1]
     eps = [load_episode(p, "cartesian", PREP, ("top", "tactile"), True) for p in paths]
     stats = NormalisationStats.from_arrays([e.state for e in eps], [e.action for e in eps], "cartesian")
-    with pytest.raises(ConfigError, match="data.start_share"):
+    with pytest.raises(ConfigError, match=field):
         ChunkDataset(eps, stats, 8, PREP, ("top", "tactile"), start_share=share, start_window_s=window)
 
 
