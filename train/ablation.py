@@ -168,7 +168,8 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
         eval_set: controller settings of the evaluation (``KEY=VALUE``, ``vitac eval --set``).
 
     Raises:
-        InputError: unknown variants or config, non-positive counts.
+        InputError: unknown variants, config or engine, non-positive counts, an ``eval_set``
+            entry that is not ``KEY=VALUE``.
     """
     if config not in ("small", "paper"):
         raise InputError("--config", "'small' or 'paper'", repr(config))
