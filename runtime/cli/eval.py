@@ -14,7 +14,8 @@ section IV-D, Tables I-III). ``--model`` defaults to the bundled sim policy
 (``vitac.runtime.assets/sim_policy.onnx``, built by ``make sim-model``).
 
 ``--json`` prints one JSON document on stdout (:func:`~vitac.runtime.evaluation.table.evaluation_document`):
-``{"objects": {name: entry}, "overall": entry, "trials": [...], "config": {...}, "model": {...}}``,
+``{"objects": {name: entry}, "groups": {"seen": entry, "unseen": entry}, "overall": entry, "trials": [...],
+"config": {...}, "model": {...}}`` (``groups`` empty unless seen and unseen presets were both run),
 an entry holding ``n``, ``counts``, ``<class>_rate`` fractions with ``<class>_interval``
 Wilson 95 % intervals for every class, ``success_time_mean_s``/``_sd_s`` and
 ``completion_ratio_mean``/``_sd``. The progress bar and logs go to stderr.

@@ -267,13 +267,30 @@ def _group_summary(trials: Sequence[TrialResult]) -> dict[str, Any]:
     }
 
 
+def _seen_groups(trials: Sequence[TrialResult]) -> dict[str, list[TrialResult]]:
+    """The trials pooled into ``seen`` and ``unseen`` presets, when both are present.
+
+    The paper reports its generalisation claim per group (section IV-E: seen 80 %, unseen
+    65 %), so a table over both gets a row for each. Objects that are not presets (a
+    custom name in a test or a real-robot report) belong to neither; with only one group
+    present its row would repeat the overall one, and none is made.
+    """
+    from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
+
+    pooled = {"seen": [t for t in trials if t.object in SEEN_OBJECTS],
+              "unseen": [t for t in trials if t.object in UNSEEN_OBJECTS]}
+    return pooled if all(pooled.values()) else {}
+
+
 def outcome_table(results: Iterable[TrialResult | Mapping[str, Any]]) -> dict[str, Any]:
-    """Per-object and overall summary of trials, JSON-friendly.
+    """Per-object, seen/unseen and overall summary of trials, JSON-friendly.
 
     Returns:
-        ``{"objects": {name: summary}, "overall": summary}``, objects in first-seen order,
-        where a summary holds ``n``, ``counts`` (outcome value -> count), ``success_rate``,
-        ``success_interval`` (Wilson 95 %), ``success_time_mean_s``/``_sd_s`` (successes only),
+        ``{"objects": {name: summary}, "groups": {"seen": summary, "unseen": summary},
+        "overall": summary}``, objects in first-seen order; ``groups`` is empty unless the
+        trials hold both seen and unseen presets (:func:`_seen_groups`). A summary holds
+        ``n``, ``counts`` (outcome value -> count), ``success_rate``, ``success_interval``
+        (Wilson 95 %), ``success_time_mean_s``/``_sd_s`` (successes only),
         ``completion_ratio_mean``/``_sd``.
     """
     trials = [r if isinstance(r, TrialResult) else TrialResult.from_dict(r) for r in results]
@@ -281,6 +298,7 @@ def outcome_table(results: Iterable[TrialResult | Mapping[str, Any]]) -> dict[st
     for t in trials:
         groups.setdefault(t.object, []).append(t)
     return {"objects": {name: _group_summary(g) for name, g in groups.items()},
+            "groups": {name: _group_summary(g) for name, g in _seen_groups(trials).items()},
             "overall": _group_summary(trials)}
 
 
@@ -306,6 +324,9 @@ def format_outcome_table(table: Mapping[str, Any]) -> str:
             ("collision", "early", "over", "dropping")) + f"  {'success t [s]':>12}  {'compl.':>6}")
     lines = [head, "-" * len(head)]
     lines += [_row(name, s) for name, s in table["objects"].items()]
+    pooled = table.get("groups") or {}
+    if pooled:
+        lines += ["-" * len(head)] + [_row(name, s) for name, s in pooled.items()]
     if len(table["objects"]) > 1:
         lines += ["-" * len(head), _row("overall", table["overall"])]
     return "\n".join(lines)

@@ -32,9 +32,12 @@ class PlotUnavailable(VitacError):
 
 
 def groups_from_table(table: Mapping[str, Any], include_overall: bool = True) -> dict[str, Mapping[str, Any]]:
-    """``{object: summary}`` of an outcome table, with ``overall`` last when there are several objects."""
+    """``{object: summary}`` of an outcome table, then its ``seen``/``unseen`` rows (when both were
+    run) and ``overall`` last when there are several objects."""
     groups = dict(table["objects"])
-    if include_overall and len(groups) > 1:
+    several = len(groups) > 1
+    groups.update(table.get("groups") or {})
+    if include_overall and several:
         groups["overall"] = table["overall"]
     return groups
 
@@ -89,7 +92,7 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
     st = [_value(groups[n], "success_time_mean_s") for n in names]
     st_sd = [0.0 if groups[n].get("success_time_sd_s") is None else float(groups[n]["success_time_sd_s"])
              for n in names]
-    colours = ["#4c72b0" if n != "overall" else "#55a868" for n in names]
+    colours = [{"overall": "#55a868", "seen": "#8172b2", "unseen": "#c44e52"}.get(n, "#4c72b0") for n in names]
 
     width = max(9.0, 1.2 * len(names) + 4.0)
     fig, axes = plt.subplots(1, 3, figsize=(width, 3.6), constrained_layout=True)

@@ -19,7 +19,7 @@ Unreadable files (truncated, foreign) are listed with the reason and excluded. S
 time is the run's duration (the recorded ``duration_s``, else the episode's length). The
 completion ratio is averaged over the trials that have one (a label may omit it); its
 count is ``completion_ratio_n``. :func:`report_document` is the ``vitac report --json``
-document: ``{"objects", "overall", "trials", "unlabelled", "unreadable", "sources", "directory"}``.
+document: ``{"objects", "groups", "overall", "trials", "unlabelled", "unreadable", "sources", "directory"}``.
 """
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ from vitac.runtime.errors import VitacError
 from vitac.runtime.evaluation.outcome import Outcome
 from vitac.runtime.evaluation.outcome_label import read_outcome_label
 from vitac.runtime.evaluation.table import evaluation_table
+from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 
 __all__ = ["collect_trials", "report_document"]
 
@@ -108,9 +109,12 @@ def report_document(directory: str | Path, labels_only: bool = False) -> dict[st
                                else t["completion_ratio"]} for t in trials])
     for name, entry in table["objects"].items():
         entry.update(_completion_stats([t for t in trials if t["object"] == name]))
+    members = {"seen": SEEN_OBJECTS, "unseen": UNSEEN_OBJECTS}
+    for name, entry in table["groups"].items():
+        entry.update(_completion_stats([t for t in trials if t["object"] in members[name]]))
     table["overall"].update(_completion_stats(trials))
     sources = {s: sum(t["source"] == s for t in trials) for s in ("label", "recorded")}
     sources["unlabelled"], sources["unreadable"] = len(found["unlabelled"]), len(found["unreadable"])
-    return {"objects": table["objects"], "overall": table["overall"], "trials": trials,
+    return {"objects": table["objects"], "groups": table["groups"], "overall": table["overall"], "trials": trials,
             "unlabelled": found["unlabelled"], "unreadable": found["unreadable"], "sources": sources,
             "directory": str(directory)}

@@ -31,21 +31,23 @@ def evaluation_table(trials: Iterable[TrialResult | Mapping[str, Any]]) -> dict[
     """:func:`~vitac.runtime.evaluation.outcome.outcome_table` with every class's rate and Wilson interval.
 
     Returns:
-        ``{"objects": {name: entry}, "overall": entry}``; an entry is the outcome-table summary
+        ``{"objects": {name: entry}, "groups": {"seen"/"unseen": entry}, "overall": entry}``
+        (``groups`` empty unless both kinds of preset were run); an entry is the outcome-table summary
         (``n``, ``counts``, ``success_rate``, ``success_interval``, success time and completion
         ratio mean/sd) plus ``<class>_rate`` (a fraction) and ``<class>_interval`` ``[lo, hi]``
         for ``success``, ``robot_collision``, ``early_stopping``, ``over_tracing`` and
         ``object_dropping``.
     """
     table = outcome_table(trials)
-    return {"objects": {k: _rates(v) for k, v in table["objects"].items()}, "overall": _rates(table["overall"])}
+    return {"objects": {k: _rates(v) for k, v in table["objects"].items()},
+            "groups": {k: _rates(v) for k, v in table["groups"].items()}, "overall": _rates(table["overall"])}
 
 
 def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig | None = None,
                         model: Path | None = None) -> dict[str, Any]:
-    """The ``--json`` document: ``{"objects", "overall", "trials", "config", "model"}``.
+    """The ``--json`` document: ``{"objects", "groups", "overall", "trials", "config", "model"}``.
 
-    ``objects`` / ``overall``: :func:`evaluation_table`; ``trials``: one dictionary per trial;
+    ``objects`` / ``groups`` / ``overall``: :func:`evaluation_table`; ``trials``: one dictionary per trial;
     ``config``: the evaluation settings; ``model``: the model file and its fingerprint (None for
     the expert).
     """
@@ -62,5 +64,6 @@ def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig 
                     model_doc[key] = getattr(meta, key)
         except Exception as exc:  # the table is still valid without the model's description
             log.debug("model metadata not read: %s", exc)
-    return {"objects": table["objects"], "overall": table["overall"], "trials": [dict(t) for t in trials],
+    return {"objects": table["objects"], "groups": table["groups"], "overall": table["overall"],
+            "trials": [dict(t) for t in trials],
             "config": config.model_dump(mode="json") if config is not None else None, "model": model_doc}

@@ -152,3 +152,35 @@ def test_outcomes_cover_the_paper_classes_in_table_order():
     """The five classes appear in the paper's table order with their string values."""
     assert [o.value for o in OUTCOMES] == ["success", "robot_collision", "early_stopping", "over_tracing",
                                            "object_dropping"]
+
+
+def test_outcome_table_pools_seen_and_unseen_presets_when_both_ran():
+    """Seen and unseen presets get a pooled row each (the paper's IV-E claim); one kind alone gets none."""
+    trials = [TrialResult("cable", i, Outcome.SUCCESS if i < 3 else Outcome.OBJECT_DROPPING, 1.0 if i < 3 else 0.4,
+                          10.0 if i < 3 else None, 10.0) for i in range(4)]
+    trials += [TrialResult("towel", i, Outcome.SUCCESS, 1.0, 12.0, 12.0) for i in range(2)]
+    trials += [TrialResult("napkin", i, Outcome.SUCCESS if i == 0 else Outcome.OVER_TRACING, 1.0,
+                           9.0 if i == 0 else None, 9.0) for i in range(3)]
+    trials += [TrialResult("my_cable", 0, Outcome.SUCCESS, 1.0, 8.0, 8.0)]   # not a preset: in neither group
+    table = outcome_table(trials)
+    seen, unseen = table["groups"]["seen"], table["groups"]["unseen"]
+    assert list(table["groups"]) == ["seen", "unseen"]
+    assert seen["n"] == 6 and seen["counts"]["success"] == 5 and seen["counts"]["object_dropping"] == 1
+    assert unseen["n"] == 3 and unseen["counts"]["over_tracing"] == 2
+    assert unseen["success_interval"] == pytest.approx(list(wilson_interval(1, 3)))
+    assert table["overall"]["n"] == 10
+    text = format_outcome_table(table)
+    assert [line.split()[0] for line in text.splitlines()[2:] if not line.startswith("-")] == [
+        "cable", "towel", "napkin", "my_cable", "seen", "unseen", "overall"]
+    assert outcome_table(trials[:6])["groups"] == {}
+    assert "seen" not in format_outcome_table(outcome_table(trials[:6]))
+
+
+def test_plot_groups_put_seen_unseen_before_overall():
+    """The eval plot's bars: objects, then the pooled seen/unseen rows, then overall."""
+    from vitac.runtime.evaluation.plot import groups_from_table
+
+    trials = [TrialResult("cable", 0, Outcome.SUCCESS, 1.0, 9.0, 9.0),
+              TrialResult("rope", 0, Outcome.OVER_TRACING, 1.0, None, 9.0)]
+    assert list(groups_from_table(outcome_table(trials))) == ["cable", "rope", "seen", "unseen", "overall"]
+    assert list(groups_from_table(outcome_table(trials[:1]))) == ["cable"]

@@ -91,3 +91,15 @@ def test_report_on_a_missing_directory_is_an_episode_error(tmp_path):
     """A path that is not a directory raises EpisodeError naming it."""
     with pytest.raises(EpisodeError, match="not a directory"):
         report_document(tmp_path / "nope")
+
+
+def test_report_pools_seen_and_unseen_runs(lab):
+    """With an unseen preset beside the seen ones the report has seen/unseen rows, completion over known ratios."""
+    p = _episode(lab / "run_5.hdf5", "napkin", outcome={"outcome": None, "labelled": False, "duration_s": 9.0})
+    write_outcome_label(p, {"outcome": "success", "completion_ratio": 0.98, "labelled_by": "tester"})
+    doc = report_document(lab)
+    seen, unseen = doc["groups"]["seen"], doc["groups"]["unseen"]
+    assert seen["n"] == 5 and seen["counts"]["success"] == 2 and unseen["n"] == 1
+    assert unseen["completion_ratio_mean"] == pytest.approx(0.98) and unseen["completion_ratio_n"] == 1
+    assert seen["completion_ratio_n"] == 4   # shoelace 0.97, 0.4; towel 0.7; cable 1.0 (one label has none)
+    assert report_document(lab.parent / lab.name, labels_only=True)["groups"]["unseen"]["n"] == 1
