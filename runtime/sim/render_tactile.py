@@ -36,7 +36,7 @@ from vitac.runtime.sim.noise import NoiseBank
 from vitac.runtime.sim.objects import ObjectPreset
 from vitac.runtime.tactile import TactilePad
 
-__all__ = ["TactileRenderer", "gel_background", "imprint_strip", "IMPRINT_GAIN"]
+__all__ = ["TactileRenderer", "gel_background", "imprint_strip", "texture_pattern", "IMPRINT_GAIN"]
 
 #: peak brightness added by the imprint's crest [grey levels].
 IMPRINT_GAIN = 110.0
@@ -81,9 +81,14 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma: float
     return n / s if s > 0 else n
 
 
-def _texture(preset: ObjectPreset, x: np.ndarray, y: np.ndarray, period_px: float,
+def texture_pattern(preset: ObjectPreset, x: np.ndarray, y: np.ndarray, period_px: float,
              rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    """The preset's texture in [-1, 1] on a grid; ``x`` along the object, ``y`` across [px]."""
+    """The preset's texture in [-1, 1] on a grid; ``x`` along the object, ``y`` across [px].
+
+    Shared by this engine's imprint strip and the MuJoCo engine's surface relief
+    (:mod:`vitac.runtime.sim.mujoco.tactile_surface`); ``rng`` and ``shape`` feed the
+    random textures (terry, microfibre), which are drawn on the whole ``shape`` grid.
+    """
     p = max(period_px, 1.5)
     two_pi = 2.0 * math.pi
     name = preset.texture
@@ -131,7 +136,7 @@ def _imprint_strip(preset_json: str, p2m: float, fabric_rows: int) -> tuple[np.n
     else:  # flat lace or folded hem: flat top, rounded sides
         height = np.clip(1.0 - yn ** 8, 0.0, 1.0)
         slope = np.clip(8.0 * yn ** 7, -2.0, 2.0) * -1.0
-    tex = _texture(preset, x, y_band, period, rng, (wb, n_cols))
+    tex = texture_pattern(preset, x, y_band, period, rng, (wb, n_cols))
     shade = height * (1.0 + preset.texture_contrast * tex)
     red = IMPRINT_GAIN * shade + 22.0 * np.clip(-slope, 0.0, 2.0) * height
     green = IMPRINT_GAIN * shade
@@ -143,7 +148,7 @@ def _imprint_strip(preset_json: str, p2m: float, fabric_rows: int) -> tuple[np.n
         rows_c, cols_c = max(2, fabric_rows // 4), max(2, n_cols // 4)
         y_f = np.arange(rows_c, dtype=np.float32)[:, None]
         x_f = np.arange(cols_c, dtype=np.float32)[None, :]
-        tex_f = _texture(preset, x_f, y_f, period / 4.0, rng, (rows_c, cols_c))
+        tex_f = texture_pattern(preset, x_f, y_f, period / 4.0, rng, (rows_c, cols_c))
         fade = np.clip(1.0 - y_f / rows_c, 0.0, 1.0)
         sheet = np.clip(np.rint(FABRIC_GAIN * fade * (1.0 + 0.5 * tex_f)), 0, 255).astype(np.uint8)
         sheet = cv2.resize(sheet, (n_cols, fabric_rows), interpolation=cv2.INTER_LINEAR)

@@ -92,6 +92,17 @@ class MujocoConfig(ConfigModel):
             passing through it.
         table_friction: table Coulomb friction (MuJoCo takes the larger of a pair's, so the
             rod slides on the table with this and in the fingers with its preset's) [-].
+        tactile_texture: press the preset's texture into the tactile image, moving with the
+            material (:mod:`~vitac.runtime.sim.mujoco.tactile_surface`); False: the optics'
+            relief fixed on the pad, the same for every object (sessions 5-11).
+        texture_relief_per_contrast_m: the texture's relief standard deviation per unit of
+            the preset's ``texture_contrast`` [m] (0.1 mm: 20-40 um on the presets).
+        tactile_shear: move the tactile markers with the gel's shear under the friction
+            force on the pad; False: markers at rest.
+        gel_shear_modulus_pa: the elastomer's shear modulus ``G`` [Pa] (GelSight gels are
+            silicones of Shore 00-10 to 00-30, Young's modulus 0.1-0.3 MPa, ``G ~ E / 3``).
+        max_gel_shear_m: the largest displacement of the gel surface [m] (the gel slips on
+            the object beyond it).
     """
 
     timestep_s: float = Field(0.001, gt=1e-4, le=0.004)
@@ -114,3 +125,8 @@ class MujocoConfig(ConfigModel):
     solref_timeconst_s: float = Field(0.002, gt=0.0, le=0.1)
     pinch_solimp: tuple[float, float, float, float, float] = (0.9999, 0.9999, 0.001, 0.5, 2.0)
     table_friction: float = Field(0.6, gt=0.0, le=2.0)
+    tactile_texture: bool = True
+    texture_relief_per_contrast_m: float = Field(1.0e-4, ge=0.0, le=1.0e-3)
+    tactile_shear: bool = True
+    gel_shear_modulus_pa: float = Field(5.0e4, gt=1.0e3, le=1.0e7)
+    max_gel_shear_m: float = Field(0.001, ge=0.0, le=0.005)

@@ -31,6 +31,7 @@ from vitac.runtime.sim.mujoco.objects import (ROD_NAME, chain_qpos, hem_spec, la
 from vitac.runtime.sim.mujoco.robot import MujocoRobot
 from vitac.runtime.sim.mujoco.scene import build_scene_xml, tcp_body_name
 from vitac.runtime.sim.mujoco.tactile_optics import GelSightOptics, reference_image, render_gelsight
+from vitac.runtime.sim.mujoco.tactile_surface import PadCamera, relief_map, shear_field
 from vitac.runtime.sim.mujoco.tracker import RodTruthTracker
 from vitac.runtime.sim.objects import ObjectPreset, get_preset
 from vitac.runtime.sim.sim_config import SimConfig
@@ -107,6 +108,10 @@ class MujocoEnvironment:
                                      gel_surface_distance_m=self.engine.tactile_camera_behind_m
                                      + self.engine.gel_indentation_m)
         self._renderers: dict[str, object] = {}
+        self._pad_geom, self._tactile_cam = m.geom("pad_r_a").id, m.camera("tactile").id
+        self._object_geoms, self._object_flexes = contact_geoms, contact_flexes
+        self._rest_arc = self.spec.arc_of_vertex(np.arange(self.spec.vertices))
+        self._relief_amplitude_m = self.engine.texture_relief_per_contrast_m * self.preset.texture_contrast
         self.steps = 0
         cfg = self.config
         self.cameras: dict[str, SimCamera] = {
@@ -363,8 +368,56 @@ class MujocoEnvironment:
         return depth
 
     def render_tactile(self) -> np.ndarray:
-        """The right gripper's GelSight-like RGB uint8 image now (pad image size)."""
-        return render_gelsight(self.tactile_depth(), self.optics, frame=self.steps)
+        """The right gripper's GelSight-like RGB uint8 image now (pad image size).
+
+        With ``engine.tactile_texture`` the preset's texture is pressed in, moving with the
+        material; with ``engine.tactile_shear`` the markers move with the gel's shear
+        (:mod:`~vitac.runtime.sim.mujoco.tactile_surface`).
+        """
+        depth = self.tactile_depth()
+        relief = shear = None
+        eng, optics = self.engine, self.optics
+        if eng.tactile_texture or eng.tactile_shear:
+            cam = self.pad_camera(depth.shape)
+        if eng.tactile_texture:
+            relief = relief_map(depth, cam, optics.gel_surface_distance_m, self._object_points(), self._rest_arc,
+                                self.preset, self._relief_amplitude_m)
+        if eng.tactile_shear:
+            force = self.pad_tangential_force() @ cam.rotation
+            shear = shear_field(force[:2], depth < optics.gel_surface_distance_m, cam.pixel_m,
+                                optics.gel_thickness_m, eng.gel_shear_modulus_pa, eng.max_gel_shear_m)
+        return render_gelsight(depth, optics, shear_px=shear, frame=self.steps, relief_m=relief)
+
+    def pad_camera(self, shape: tuple[int, ...] | None = None) -> PadCamera:
+        """The sensing pad's depth camera now (pose, pixel size; default the pad image size)."""
+        pad = self.config.pad
+        h, w = (pad.image_height_px, pad.image_width_px) if shape is None else (int(shape[0]), int(shape[1]))
+        c = self._tactile_cam
+        return PadCamera(self.data.cam_xpos[c].copy(), self.data.cam_xmat[c].reshape(3, 3).copy(),
+                         float(self.model.cam_fovy[c]) / h, (h, w))
+
+    def pad_tangential_force(self) -> np.ndarray:
+        """(3,) force of the object on the sensing pad, tangential to its face, in the world [N].
+
+        The sum of MuJoCo's contact forces between the object and the camera's pad
+        (``mj_contactForce`` gives the force on a contact's second geom, in its frame).
+        """
+        mj, m, d = self._mj, self.model, self.data
+        f6, total = np.zeros(6), np.zeros(3)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g = (int(c.geom[0]), int(c.geom[1]))
+            if self._pad_geom not in g:
+                continue
+            k = 1 if g[0] == self._pad_geom else 0                    # the object's side
+            if not (int(c.flex[k]) in self._object_flexes or g[k] in self._object_geoms):
+                continue
+            mj.mj_contactForce(m, d, i, f6)
+            frame = np.asarray(c.frame).reshape(3, 3)                # rows: normal, tangent 1, tangent 2
+            f = frame.T @ f6[:3]
+            total += f if k == 0 else -f
+        normal = d.geom_xmat[self._pad_geom].reshape(3, 3)[:, 0]      # the pad box's face normal (pad x)
+        return total - normal * float(total @ normal)
 
     def tactile_reference(self) -> np.ndarray:
         """A tactile frame of the untouched gel (reference for contact extraction)."""

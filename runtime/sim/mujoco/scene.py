@@ -116,8 +116,13 @@ def _capsule_geoms(link: str, side: str | None, density: float) -> str:
     return "".join(out)
 
 
-def _fingers(arm: str, cfg: MujocoConfig, pad_rot_tcp: np.ndarray) -> str:
-    """Finger bodies in the TCP body (pads at ``x = -q_a`` and ``x = +q_b``) and, on the right, the depth camera."""
+def _fingers(arm: str, cfg: MujocoConfig, pad_rot_tcp: np.ndarray, view_m: float) -> str:
+    """Finger bodies in the TCP body (pads at ``x = -q_a`` and ``x = +q_b``) and, on the right, the depth camera.
+
+    The camera is orthographic with a vertical extent ``view_m``, the sensing region's
+    height (``SimConfig.pad.height_m``), so that its pixels are the pad's ``1 / p2m``, the
+    scale contact extraction reads them at (square pixels: the width follows).
+    """
     s = SIDES[arm]
     hn, hu, hv = cfg.pad_half_size_m
     bits = FINGER_BITS[arm]
@@ -128,7 +133,7 @@ def _fingers(arm: str, cfg: MujocoConfig, pad_rot_tcp: np.ndarray) -> str:
         cam = ""
         if arm == "right" and name == "a":
             e_u, e_v = pad_rot_tcp[:, 0], pad_rot_tcp[:, 1]
-            cam = (f'<camera name="tactile" mode="fixed" projection="orthographic" fovy="{2 * hv:.6g}" '
+            cam = (f'<camera name="tactile" mode="fixed" projection="orthographic" fovy="{view_m:.6g}" '
                    f'pos="{-cfg.tactile_camera_behind_m:.6g} 0 0" xyaxes="{_f(e_u)} {_f(-e_v)}"/>')
         out.append(
             f'<body name="finger_{s}_{name}" gravcomp="1">'
@@ -140,13 +145,14 @@ def _fingers(arm: str, cfg: MujocoConfig, pad_rot_tcp: np.ndarray) -> str:
     return "".join(out)
 
 
-def _body(link: str, tree: dict, cfg: MujocoConfig, pad_rot: dict[str, np.ndarray], actuated: list[str]) -> str:
+def _body(link: str, tree: dict, cfg: MujocoConfig, pad_rot: dict[str, np.ndarray], actuated: list[str],
+          view_m: float) -> str:
     side = _side_of(link)
     inner = [_capsule_geoms(link, side, cfg.link_density_kg_m3)]
     if link.startswith("yumi_tcp_"):
         arm = "left" if link.endswith("_l") else "right"
         inner.append(f'<site name="tcp_{SIDES[arm]}" size="0.003"/>')
-        inner.append(_fingers(arm, cfg, pad_rot[arm]))
+        inner.append(_fingers(arm, cfg, pad_rot[arm], view_m))
     for j in tree.get(link, []):
         child = j["child"]
         attrs = f'name="{child}" pos="{_f(j["xyz"])}" quat="{_f(rpy_to_quat(j["rpy"]))}"'
@@ -161,7 +167,7 @@ def _body(link: str, tree: dict, cfg: MujocoConfig, pad_rot: dict[str, np.ndarra
         elif j["type"] != "fixed":
             raise SimError(f"URDF joint {j['name']!r} has type {j['type']!r}; the MuJoCo scene supports "
                            f"revolute, continuous and fixed")
-        inner.append(f"<body {attrs}>{joint}{_body(child, tree, cfg, pad_rot, actuated)}</body>")
+        inner.append(f"<body {attrs}>{joint}{_body(child, tree, cfg, pad_rot, actuated, view_m)}</body>")
     return "".join(inner)
 
 
@@ -183,7 +189,7 @@ def build_scene_xml(sim: SimConfig, cfg: MujocoConfig, transform_pad_to_tcp: np.
     tree = urdf_tree(urdf)
     pad_rot = {"left": np.eye(3), "right": np.asarray(transform_pad_to_tcp, dtype=float)[:3, :3]}
     actuated: list[str] = []
-    robot = _body("world", tree, cfg, pad_rot, actuated)
+    robot = _body("world", tree, cfg, pad_rot, actuated, sim.pad.height_m)
     missing = [n for n in ARM_JOINT_NAMES if n not in actuated]
     if missing:
         raise SimError(f"URDF {str(urdf)!r} lacks the arm joints {missing}")

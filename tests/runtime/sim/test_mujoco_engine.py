@@ -1,4 +1,4 @@
-"""The MuJoCo engine: scene, servo tracking, grip force, physics-dependent outcomes, controller run."""
+"""The MuJoCo engine: scene, servo tracking, grip force, physics-dependent outcomes, controller run, the pad camera."""
 from __future__ import annotations
 
 import os
@@ -269,3 +269,52 @@ def test_the_free_end_carries_its_tip_marker_seen_only_by_the_top_camera(env):
     changed = np.abs(shown.astype(int) - hidden.astype(int)).max(axis=2) > 30
     # a 12 mm disc is ~8 px across at 480 px per 0.72 m: dozens of pixels, unless the arm hides it
     assert changed.sum() > 20
+
+
+def test_pad_camera_pixels_are_the_tactile_pads(env):
+    """A pixel's point seen by the pad camera is where TactilePad.pixel_to_pad puts it (the contact scale)."""
+    env.reset(0)
+    cam, pad = env.pad_camera(), env.pad
+    assert cam.pixel_m == pytest.approx(1.0 / pad.p2m, rel=1e-9)
+    uv = np.array([[5.0, 7.0], [90.0, 12.0], [47.5, 47.5], [20.0, 88.0]])
+    on_pad = env._pad_to_world() @ np.c_[pad.pixel_to_pad(uv), np.ones(4)].T          # (4, 4) homogeneous
+    seen = cam.to_camera(on_pad[:3].T)
+    expect = cam.pixel_points(uv[:, 1], uv[:, 0], -seen[:, 2])
+    np.testing.assert_allclose(seen[:, :2], expect[:, :2], atol=1e-6)
+
+
+def test_contact_pixels_lie_on_the_rods_surface(env):
+    """Every pressed pixel, back-projected with its depth, is one radius from the rod's centre line."""
+    env.reset(0)
+    depth = env.tactile_depth()
+    cam = env.pad_camera(depth.shape)
+    rows, cols = np.nonzero(depth < env.optics.gel_surface_distance_m)
+    assert rows.size > 50
+    pts = cam.pixel_points(rows.astype(float), cols.astype(float), depth[rows, cols])
+    poly = cam.to_camera(env.rod_points())
+    a, ab = poly[:-1], poly[1:] - poly[:-1]
+    t = np.clip(np.einsum("nsk,sk->ns", pts[:, None] - a, ab) / np.einsum("sk,sk->s", ab, ab), 0, 1)
+    dist = np.linalg.norm(pts[:, None] - (a + t[..., None] * ab), axis=2).min(axis=1)
+    assert np.abs(dist - env.spec.radius_m).max() < 0.25e-3
+
+
+def test_sliding_drags_the_gel_against_the_pads_motion(env):
+    """Sliding the gripper toward the free end, friction pulls the pad back: the markers' shear points to p_0."""
+    env.reset(0)
+    direction = env.nominal_direction
+    _move_right(env, 0.012 * direction, 0.02)
+    force = env.pad_tangential_force()
+    assert float(force @ direction) < -0.1
+    cam = env.pad_camera()
+    depth = env.tactile_depth()
+    from vitac.runtime.sim.mujoco.tactile_surface import shear_field
+
+    shear = shear_field((force @ cam.rotation)[:2], depth < env.optics.gel_surface_distance_m, cam.pixel_m,
+                        env.optics.gel_thickness_m, env.engine.gel_shear_modulus_pa, env.engine.max_gel_shear_m)
+    assert shear is not None
+    k = np.unravel_index(np.argmax(np.linalg.norm(shear, axis=2)), shear.shape[:2])
+    s_u, s_v = shear[k]
+    moved = cam.rotation @ np.array([s_u, -s_v, 0.0]) * cam.pixel_m                  # back to the world [m]
+    assert float(moved @ direction) < -0.5 * np.linalg.norm(moved)
+    image = env.render_tactile()
+    assert image.shape == (96, 96, 3) and image.dtype == np.uint8
