@@ -51,6 +51,7 @@ __all__ = [
     "completion_ratio",
     "evaluate_trial",
     "wilson_interval",
+    "group_members",
     "outcome_table",
     "format_outcome_table",
 ]
@@ -267,6 +268,13 @@ def _group_summary(trials: Sequence[TrialResult]) -> dict[str, Any]:
     }
 
 
+def group_members() -> dict[str, tuple[str, ...]]:
+    """``{"seen": presets, "unseen": presets}``: the pooled rows of :func:`outcome_table`."""
+    from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
+
+    return {"seen": SEEN_OBJECTS, "unseen": UNSEEN_OBJECTS}
+
+
 def _seen_groups(trials: Sequence[TrialResult]) -> dict[str, list[TrialResult]]:
     """The trials pooled into ``seen`` and ``unseen`` presets, when both are present.
 
@@ -275,10 +283,7 @@ def _seen_groups(trials: Sequence[TrialResult]) -> dict[str, list[TrialResult]]:
     custom name in a test or a real-robot report) belong to neither; with only one group
     present its row would repeat the overall one, and none is made.
     """
-    from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
-
-    pooled = {"seen": [t for t in trials if t.object in SEEN_OBJECTS],
-              "unseen": [t for t in trials if t.object in UNSEEN_OBJECTS]}
+    pooled = {name: [t for t in trials if t.object in members] for name, members in group_members().items()}
     return pooled if all(pooled.values()) else {}
 
 

@@ -32,10 +32,9 @@ import numpy as np
 from vitac.runtime.episode.maintenance import list_episodes
 from vitac.runtime.episode.reader import Episode
 from vitac.runtime.errors import VitacError
-from vitac.runtime.evaluation.outcome import Outcome
+from vitac.runtime.evaluation.outcome import Outcome, group_members
 from vitac.runtime.evaluation.outcome_label import read_outcome_label
 from vitac.runtime.evaluation.table import evaluation_table
-from vitac.runtime.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 
 __all__ = ["collect_trials", "report_document"]
 
@@ -109,7 +108,7 @@ def report_document(directory: str | Path, labels_only: bool = False) -> dict[st
                                else t["completion_ratio"]} for t in trials])
     for name, entry in table["objects"].items():
         entry.update(_completion_stats([t for t in trials if t["object"] == name]))
-    members = {"seen": SEEN_OBJECTS, "unseen": UNSEEN_OBJECTS}
+    members = group_members()
     for name, entry in table["groups"].items():
         entry.update(_completion_stats([t for t in trials if t["object"] in members[name]]))
     table["overall"].update(_completion_stats(trials))
