@@ -23,8 +23,14 @@ cable     1d    0.38  round 4 mm braided textile cable (3.2 mm)        0.35  0.0
 towel     2d    0.44  hem 6 mm, 4 mm thick; 0.30 m terry, 450 g/m^2    0.60  0.135
 cloth     2d    0.34  hem 5 mm, 1.5 mm thick; 0.30 m, 250 g/m^2        0.50  0.075
 rope      1d    0.36  round 6 mm twisted polypropylene (4.8 mm)        0.30  0.018
-napkin    2d    0.38  hem 6 mm, 1 mm thick; 0.38 m cotton, 150 g/m^2   0.40  0.057
+napkin    2d    0.30  hem 6 mm, 1 mm thick; 0.38 m cotton, 150 g/m^2   0.40  0.057
 ========  ====  ====  ==============================================  ====  ======
+
+Each unseen object differs from every seen one in length (by at least 2 cm: the napkin's
+0.30 m hem is shorter than any seen object, the rope's 0.36 m lies between them), colour,
+tactile texture and friction (issue 17), so a completion head that measures distance
+travelled rather than seeing the end is caught on both. Until session 12 the napkin was
+0.38 m, the seen cable's length; results reported before then are for that napkin.
 
 Imprints are at most 6 mm wide (120 px on the default 24 mm, 480 px pad) so the project's
 contact extractor finds them without a reference frame (its grey top-hat background model
@@ -124,8 +130,8 @@ PRESETS: dict[str, ObjectPreset] = {p.name: p for p in (
                  length_m=0.36, width_m=0.0048, thickness_m=0.006, friction=0.30, mass_per_length_kg_m=0.018,
                  colour_rgb=(60, 170, 80), tip_colour_rgb=(20, 80, 30), texture="twist",
                  texture_period_m=0.0040, texture_contrast=0.40),
-    ObjectPreset(name="napkin", kind="2d", seen=False, description="cotton napkin hem, 38 cm fabric, 150 g/m^2",
-                 length_m=0.38, width_m=0.006, thickness_m=0.001, fabric_width_m=0.38, friction=0.40,
+    ObjectPreset(name="napkin", kind="2d", seen=False, description="cotton napkin hem, 30 cm, 38 cm fabric, 150 g/m^2",
+                 length_m=0.30, width_m=0.006, thickness_m=0.001, fabric_width_m=0.38, friction=0.40,
                  mass_per_length_kg_m=0.057, colour_rgb=(230, 120, 150), tip_colour_rgb=(160, 60, 90),
                  texture="plain_weave", texture_period_m=0.0010, texture_contrast=0.25),
 )}

@@ -318,7 +318,7 @@ def heap_vertices(spec: ClothSpec, layout: ObjectLayout, rng: np.random.Generato
     ``i`` rises at ``alpha_i = A sin(2 pi u_i / lambda)`` (``A`` 0.9-1.4 rad, ``lambda`` 3-5
     segments, kept above the table). The fabric extends along ``lat = +-z x d_h`` on the side
     of the layout's heap (the geometric simulator's "beyond" side), or on the other side where
-    that would lay it within ``base_clearance_m`` of the robot base's axis (the 0.38 m napkin
+    that would lay it within ``base_clearance_m`` of the robot base's axis (the napkin, then 0.38 m,
     started 35 mm inside the torso on seed 2 of 0-9 and was blown out of the pinch in 4 ms);
     :func:`settle` then lets the pleats fall into a crumpled heap.
     """

@@ -29,6 +29,22 @@ def test_preset_figures_are_plausible_and_traceable():
     assert max(fabrics, key=lambda p: p.mass_per_length_kg_m).name == "towel"
 
 
+def test_unseen_objects_differ_from_every_seen_one():
+    """Issue 17: each unseen preset differs from every seen one in length (>= 2 cm), colour,
+    tactile texture and friction; on MuJoCo in Young's modulus too."""
+    from vitac.runtime.sim.mujoco.cloth import CLOTH_MATERIALS
+    from vitac.runtime.sim.mujoco.config import ROD_PHYSICS
+
+    young = {**{n: r.young_pa for n, r in ROD_PHYSICS.items()}, **{n: m[0] for n, m in CLOTH_MATERIALS.items()}}
+    for u in UNSEEN_OBJECTS:
+        for s in SEEN_OBJECTS:
+            a, b = PRESETS[u], PRESETS[s]
+            assert abs(a.length_m - b.length_m) >= 0.02 - 1e-9, (u, s)
+            assert a.colour_rgb != b.colour_rgb and a.tip_colour_rgb != b.tip_colour_rgb, (u, s)
+            assert a.texture != b.texture and a.friction != b.friction, (u, s)
+            assert young[u] != young[s], (u, s)
+
+
 def test_unknown_preset_is_a_sim_error_listing_the_known_ones():
     """get_preset of an unknown name raises SimError naming the known presets."""
     with pytest.raises(SimError, match="shoelace"):
