@@ -57,10 +57,12 @@ ABLATION_ARGS ?= --collect-seed 100 --epochs 400
 ablation: $(VENV)/.installed
 	$(VENV)/bin/python -m vitac.train.ablation --out ablation $(ABLATION_ARGS)
 
-# The same on the MuJoCo physics engine (issue 17), with sim-model-mujoco's recipe: 20 demos per seen
-# object, the expert's failures set aside, 500 epochs, the controller's table floor in the evaluation,
-# 25 trials x 4 objects = 100 per variant. About 5 h on this 2-core machine (from the steps timed in
-# sessions 7-9: 25 min to collect, ~30 min to train and ~17 min to evaluate a variant); a reduced run:
+# The same on the MuJoCo physics engine (issue 17), with sim-model-mujoco's recipe up to session 11 (A:
+# every object at its preset length, no start share; the ablation collects with one length jitter for
+# all objects, and the rods trace best without one): 20 demos per seen object, the expert's failures
+# set aside, 500 epochs, the controller's table floor in the evaluation, 25 trials x 4 objects = 100
+# per variant. About 5 h on this 2-core machine (from the steps timed in sessions 7-9: 25 min to
+# collect, ~30 min to train and ~17 min to evaluate a variant); a reduced run:
 #   make ablation-mujoco ABLATION_MJ_ARGS="--episodes 2 --epochs 2 --trials 1 --image-size 64 --variants ours,no_tactile"
 ABLATION_MJ_ARGS ?= --episodes 20 --epochs 500 --trials 25
 ablation-mujoco: $(VENV)/.installed
@@ -81,18 +83,22 @@ sim-model: $(VENV)/.installed
 	$(VENV)/bin/vitac eval --model $(SIM_MODEL) --objects all --trials 50 --seed 0 --workers 2 \
 	  --json --plot runtime/assets/sim_policy_eval.png > runtime/assets/sim_policy_eval.json
 
-# The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md):
-# the expert's successful demonstrations of the four seen objects (failed demos, the ones the
-# controller's capsule check would stop included, are set aside in $(MJ_DATA)/failed), `small` training,
-# verified export, 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here),
-# the controller's table floor at the rods' demonstrated 21 mm (min_tcp_height_m).
+# The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md,
+# "Session 12"): the expert's successful demonstrations of the four seen objects (failed demos, the
+# ones the controller's capsule check would stop included, are set aside in $(MJ_DATA)/failed): the
+# rods at their preset lengths, the hems up to 15 % shorter (--length-jitter); `small` training with a
+# quarter of the chunk starts in each episode's first second (data.start_share); verified export;
+# 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here), the controller's table
+# floor at the rods' demonstrated 21 mm (min_tcp_height_m). About 2 h on this 2-core machine.
 MJ_DATA ?= data/sim-mujoco
 MJ_RUN ?= runs/sim-mujoco
 MJ_MODEL ?= runs/sim-mujoco/policy.onnx
-sim-model-mujoco: $(VENV)/.installed
-	$(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --objects cable,shoelace,towel,cloth --episodes 20 --image-size 96 \
+MJ_COLLECT = $(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --episodes 20 --image-size 96 \
 	  --seed 100 --workers 2 --overwrite --set-aside-failures
-	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --epochs 500 --out $(MJ_RUN) --plot
+sim-model-mujoco: $(VENV)/.installed
+	$(MJ_COLLECT) --objects cable,shoelace
+	$(MJ_COLLECT) --objects towel,cloth --length-jitter 0.15
+	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --set data.start_share=0.25 --epochs 500 --out $(MJ_RUN) --plot
 	$(VENV)/bin/vitac export $(MJ_RUN) --out $(MJ_MODEL) --data $(MJ_DATA)
 	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects cable,shoelace,towel,cloth,rope,napkin --trials 20 --seed 0 \
 	  --set min_tcp_height_m=0.021 --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
