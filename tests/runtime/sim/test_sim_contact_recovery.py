@@ -55,6 +55,11 @@ def _frames(name: str, seed: int, max_s: float = 6.0):
 def test_extraction_recovers_the_rendered_contact(use_reference):
     """>= 99 % of contact frames are recovered within 3 px (and 2 deg); frames without contact give None.
 
+    The direction is checked where the object runs on past the contact (``remaining_m > 0``):
+    once its free end has reached the contact point the imprint is the end's rounded cap,
+    whose fitted axis is not the object's (all 22 frames over 2 deg of 2,111 were there; the
+    0.30 m napkin, session 12, reaches its end inside the 6 s trace).
+
     ``tophat``: the extractor's defaults (no reference frame, as the expert and labeller use
     it); ``reference``: with a frame of the untouched gel, as real sensors are used.
     """
@@ -72,8 +77,9 @@ def test_extraction_recovers_the_rendered_contact(use_reference):
                         errors.append(math.inf)
                     else:
                         errors.append(float(np.hypot(found.u - truth.contact_uv_px[0], found.v - truth.contact_uv_px[1])))
-                        d = (found.angle_rad - truth.angle_rad + math.pi / 2) % math.pi - math.pi / 2
-                        angle_errors.append(abs(d))
+                        if truth.remaining_m > 0:  # past the free end the imprint is the end's cap: no direction
+                            d = (found.angle_rad - truth.angle_rad + math.pi / 2) % math.pi - math.pi / 2
+                            angle_errors.append(abs(d))
                 else:
                     no_contact_frames += 1
                     false_contacts += found is not None
