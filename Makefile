@@ -89,7 +89,8 @@ sim-model: $(VENV)/.installed
 # rods at their preset lengths, the hems up to 15 % shorter (--length-jitter); `small` training with a
 # quarter of the chunk starts in each episode's first second (data.start_share); verified export;
 # 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here), the controller's table
-# floor at the rods' demonstrated 21 mm (min_tcp_height_m). About 2 h on this 2-core machine.
+# floor at the rods' demonstrated 21 mm (min_tcp_height_m). About 70 min on this 2-core machine
+# (sessions 11-12: collections 11 + 7 min, training 16 min, evaluation 30 min).
 MJ_DATA ?= data/sim-mujoco
 MJ_RUN ?= runs/sim-mujoco
 MJ_MODEL ?= runs/sim-mujoco/policy.onnx
