@@ -16,6 +16,8 @@ Modules, one concept each:
   reference frame is set;
 - :mod:`~vitac.runtime.contact.drift`: the sensor's brightness drift since the reference frame;
 - :mod:`~vitac.runtime.contact.shape_fit`: ellipse, PCA or band centre line of one contour;
+- :mod:`~vitac.runtime.contact.free_end`: :class:`FreeEnd`, the object's end inside the pad
+  (the tactile stop cue);
 - :mod:`~vitac.runtime.contact.image_input`: the input-image checks;
 - :mod:`~vitac.runtime.contact.weight`: :func:`centre_weight` (eq. 4);
 - :mod:`~vitac.runtime.contact.drawing`: :func:`draw_contact` (live views).
@@ -26,6 +28,7 @@ from vitac.runtime.contact.config import ContactConfig
 from vitac.runtime.contact.contact import Contact
 from vitac.runtime.contact.drawing import draw_contact
 from vitac.runtime.contact.extractor import ContactExtractor
+from vitac.runtime.contact.free_end import FreeEnd, find_free_end
 from vitac.runtime.contact.weight import centre_weight
 
-__all__ = ["ContactConfig", "Contact", "ContactExtractor", "centre_weight", "draw_contact"]
+__all__ = ["ContactConfig", "Contact", "ContactExtractor", "FreeEnd", "centre_weight", "draw_contact", "find_free_end"]

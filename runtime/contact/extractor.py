@@ -43,6 +43,8 @@ for the drift since it was taken, per pixel (a low-frequency gain and offset,
 step 4's threshold is per pixel from the measured noise (``max(threshold_floor, noise_k *
 noise)``); step 5 merges the pieces of one elongated imprint and reports every contact with
 a confidence (:mod:`vitac.runtime.contact.regions`; :meth:`ContactExtractor.extract_all`).
+:meth:`ContactExtractor.extract_with_free_end` also reports the object's free end when it
+is inside the pad (:mod:`vitac.runtime.contact.free_end`), from the same mask.
 A refreshed reference (:meth:`set_reference`, at every grasp) keeps the sensor's noise and
 region. With ``require_reference`` (a real sensor) and no reference the extractor raises
 :class:`ReferenceMissing` instead of estimating the gel from the frame: on a real sensor that
@@ -71,6 +73,7 @@ from vitac.runtime.contact.config import ContactConfig
 from vitac.runtime.contact.contact import Contact
 from vitac.runtime.contact.calibration import SensorCalibration, smooth_signal
 from vitac.runtime.contact.drift import GainOffsetDrift, coarse_grid, median_change
+from vitac.runtime.contact.free_end import FreeEnd, find_free_end
 from vitac.runtime.contact.image_input import check_image
 from vitac.runtime.contact.regions import find_regions
 from vitac.runtime.contact.shape_fit import fit_contour
@@ -312,13 +315,32 @@ class ContactExtractor:
             found = self.extract_all(tactile)
             return found[0] if found else None
         mask, f = self.contact_mask(tactile)
+        return self._largest_contact(mask, f, tactile.shape[:2])
+
+    def extract_with_free_end(self, tactile: np.ndarray) -> tuple[Contact | None, FreeEnd | None]:
+        """The contact and the object's free end seen in ``tactile`` (:mod:`~vitac.runtime.contact.free_end`),
+        from one contact mask (with a calibration the contact's own pipeline runs as in :meth:`extract`).
+
+        Raises:
+            as :meth:`extract`.
+        """
+        mask, f, signal, thr = self._mask_and_signal(tactile)
+        if self.calibration is not None:
+            found = self._region_contacts(mask, f, signal, thr, tactile.shape[:2])
+            contact = found[0] if found else None
+        else:
+            contact = self._largest_contact(mask, f, tactile.shape[:2])
+        return contact, find_free_end(mask, f, image_width_px=tactile.shape[1])
+
+    def _largest_contact(self, mask: np.ndarray, f: int, image_shape: tuple[int, ...]) -> Contact | None:
+        """The largest contour of the mask as a :class:`Contact` (None: nothing above the minimum area)."""
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not contours:
             return None
         areas = [cv2.contourArea(c) + 0.5 * len(c) + 1.0 for c in contours]  # ~ pixel count (Pick's theorem)
         best = int(np.argmax(areas))
         area_w = areas[best]
-        h_img, w_img = tactile.shape[:2]
+        h_img, w_img = image_shape[:2]
         if area_w * f * f < self._config.min_area_fraction * h_img * w_img:
             return None
         contour = contours[best]
@@ -332,9 +354,13 @@ class ContactExtractor:
     def extract_all(self, tactile: np.ndarray) -> list[Contact]:
         """Every contact in ``tactile``, largest first (pieces of one elongated imprint merged; with a
         calibration, :mod:`vitac.runtime.contact.regions`; without one, the regions of the mask)."""
-        cfg = self._config
         mask, f, signal, thr = self._mask_and_signal(tactile)
-        h_img, w_img = tactile.shape[:2]
+        return self._region_contacts(mask, f, signal, thr, tactile.shape[:2])
+
+    def _region_contacts(self, mask: np.ndarray, f: int, signal: np.ndarray, thr, image_shape: tuple[int, ...]
+                         ) -> list[Contact]:
+        cfg = self._config
+        h_img, w_img = image_shape[:2]
         regions = find_regions(mask, signal, thr, cfg.min_area_fraction * h_img * w_img / (f * f),
                                math.radians(cfg.merge_angle_deg), cfg.merge_distance * min(h_img, w_img) / f,
                                cfg.min_ellipse_points)

@@ -1,43 +1,79 @@
-"""The completion stop rule: stop once the predicted completion stays high (paper section IV-C).
+"""The completion stop rule: stop once the predicted completion stays high (paper section IV-C),
+or once the tactile image shows the object's free end in the pad near the end (an addition).
 
 The policy predicts a completion index ``Î_{t:t+k}`` with every chunk; the value for the
 step being executed is ``Î_t``. The trace is complete when ``Î_t >= threshold`` for
 ``steps`` consecutive policy steps (defaults 0.985 for 3 steps, see
 :mod:`vitac.runtime.control.config` for how they were chosen). A non-finite value never
 counts and resets the run of high steps.
+
+**Tactile end** (``tactile_end_gate`` set; not in the paper): the trace is also complete
+when, for ``steps`` consecutive steps, ``Î_t >= tactile_end_gate`` and the tactile image
+shows the free end (:mod:`vitac.runtime.contact.free_end`) at most ``tactile_end_margin``
+of the image width ahead of the pad centre. The head prices the end by the seen object an
+unseen one resembles (docs/simulator-mujoco.md); touch sees the end itself. The gate keeps
+the cue's false sightings (a hem lifting off the gel, early in the trace) from stopping a
+run: the head need only know that the end is near, not where.
 """
 from __future__ import annotations
 
 import math
 
+from vitac.runtime.contact.free_end import FreeEnd
 from vitac.runtime.errors import ConfigError
 
 __all__ = ["CompletionStop"]
 
 
 class CompletionStop:
-    """Counts consecutive steps with ``completion >= threshold``.
+    """Counts consecutive steps with ``completion >= threshold`` (and, optionally, with the end in the pad).
 
     Args:
         threshold: completion that counts as done, in (0, 1].
         steps: consecutive policy steps needed (>= 1).
+        tactile_end_gate: completion from which a free end seen in the pad counts, in [0, 1];
+            None = completion only (the paper's rule).
+        tactile_end_margin: how far ahead of the pad centre the end may be, as a fraction of the
+            tactile image width (0.33 = 8 mm on a 24 mm pad).
+
+    Attributes:
+        reason: ``"completion"`` or ``"tactile_end"``, the rule that said stop ("" before).
     """
 
-    def __init__(self, threshold: float = 0.985, steps: int = 3):
+    def __init__(self, threshold: float = 0.985, steps: int = 3, tactile_end_gate: float | None = None,
+                 tactile_end_margin: float = 0.33):
         if not (0.0 < threshold <= 1.0):
             raise ConfigError("completion_threshold", threshold, "expected a value in (0, 1]")
         if int(steps) < 1:
             raise ConfigError("completion_steps", steps, "expected an integer >= 1")
+        if tactile_end_gate is not None and not (0.0 <= tactile_end_gate <= 1.0):
+            raise ConfigError("tactile_end_gate", tactile_end_gate, "expected None or a value in [0, 1]")
+        if not (-0.5 <= tactile_end_margin <= 0.5):
+            raise ConfigError("tactile_end_margin", tactile_end_margin, "expected a fraction of the image width in [-0.5, 0.5]")
         self.threshold, self.steps = float(threshold), int(steps)
+        self.tactile_end_gate, self.tactile_end_margin = tactile_end_gate, float(tactile_end_margin)
         self.consecutive = 0
+        self.consecutive_end = 0
+        self.reason = ""
 
     def reset(self) -> None:
-        self.consecutive = 0
+        self.consecutive = self.consecutive_end = 0
+        self.reason = ""
 
-    def update(self, completion: float) -> bool:
-        """Feed ``Î_t`` of the step just taken; True once the rule says stop."""
+    def end_in_reach(self, completion: float, free_end: FreeEnd | None) -> bool:
+        """Whether this step counts for the tactile-end rule."""
+        return (self.tactile_end_gate is not None and free_end is not None and math.isfinite(completion)
+                and completion >= self.tactile_end_gate and free_end.ahead_fraction <= self.tactile_end_margin)
+
+    def update(self, completion: float, free_end: FreeEnd | None = None) -> bool:
+        """Feed ``Î_t`` of the step just taken (and the free end seen, if any); True once a rule says stop."""
         if math.isfinite(completion) and completion >= self.threshold:
             self.consecutive += 1
         else:
             self.consecutive = 0
-        return self.consecutive >= self.steps
+        self.consecutive_end = self.consecutive_end + 1 if self.end_in_reach(completion, free_end) else 0
+        if self.consecutive >= self.steps:
+            self.reason = "completion"
+        elif self.consecutive_end >= self.steps:
+            self.reason = "tactile_end"
+        return bool(self.reason)

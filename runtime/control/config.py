@@ -90,6 +90,11 @@ class ControllerConfig(ConfigModel):
             measure one warm-up inference at start.
         completion_threshold: predicted completion ``Î`` that counts as done, in [0, 1].
         completion_steps: consecutive policy steps at or above the threshold to stop.
+        tactile_end_gate: completion ``Î`` from which the free end seen in the tactile image
+            also stops the run (:mod:`~vitac.runtime.control.completion_stop`; not in the
+            paper); None = off, the paper's rule alone.
+        tactile_end_margin: with the gate set, how far ahead of the pad centre the end may be,
+            as a fraction of the tactile image width (0.33: 8 mm on the simulator's 24 mm pad).
         stop_prediction: where the completion for the stop rule comes from: ``freshest``
             (the newest inference, whose observation is at most one inference old) or
             ``chunk`` (the chunk being executed, up to a chunk old; the old behaviour).
@@ -195,6 +200,8 @@ class ControllerConfig(ConfigModel):
     latency_prior_s: float | None = Field(None, ge=0.0)
     completion_threshold: float = Field(0.985, gt=0.0, le=1.0)
     completion_steps: int = Field(3, ge=1)
+    tactile_end_gate: float | None = Field(None, ge=0.0, le=1.0)
+    tactile_end_margin: float = Field(0.33, ge=-0.5, le=0.5)
     stop_prediction: Literal["freshest", "chunk"] = "freshest"
     fresh_stop_from: float = Field(0.8, ge=0.0, le=1.0)
     capture_delay_compensation: bool = True

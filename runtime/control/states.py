@@ -127,7 +127,7 @@ class ControllerStatus:
         rates: ``{policy_hz, servo_hz}`` measured.
         latencies: ``{inference_ms, e2e_ms}`` measured.
         fault: the latched fault or None.
-        stop_reason: why the last run ended (``completion``, ``stop``, ``max_duration``, fault kind).
+        stop_reason: why the last run ended (``completion``, ``tactile_end``, ``stop``, ``max_duration``, fault kind).
     """
 
     state: ControllerState

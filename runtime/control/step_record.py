@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from vitac.runtime.camera import Frame
-from vitac.runtime.contact import Contact
+from vitac.runtime.contact import Contact, FreeEnd
 from vitac.runtime.control.action_to_joints import JointTarget
 from vitac.runtime.control.chunk_runner import StepAction
 from vitac.runtime.control.safety import ManipulabilityVerdict
@@ -48,6 +48,8 @@ class Observation:
         state_vector: (16,) the policy state in the source's state space, raw units.
         contact: the tactile contact, None = no contact (None also while priming: not extracted).
         truth: simulator ground truth (:class:`~vitac.runtime.sim.truth.SimTruth`), None on hardware.
+        free_end: the object's free end seen in the tactile image, None = not seen (or not
+            looked for: only with the tactile-end stop rule).
     """
 
     step: int
@@ -58,6 +60,7 @@ class Observation:
     state_vector: np.ndarray
     contact: Contact | None = None
     truth: Any | None = None
+    free_end: FreeEnd | None = None
 
     @property
     def complete(self) -> bool:
@@ -121,7 +124,8 @@ class RunSummary:
         episode_id: the episode's id (file stem).
         path: the episode file, None when recording is off.
         state: COMPLETED, STOPPED or FAULT.
-        stop_reason: ``completion``, ``stop``, ``max_duration`` or the fault kind.
+        stop_reason: ``completion`` (or ``tactile_end``, the stop rule's tactile end), ``stop``,
+            ``max_duration`` or the fault kind.
         fault: the fault, if any.
         steps: policy steps taken.
         duration_s: from the first action to rest [s].

@@ -107,7 +107,8 @@ class TracingRun:
         self.streamer: JointStreamer | ServoProcess = (servo if servo is not None
                                                        else JointStreamer(**streamer_limits(kinematics, config)))
         self.mapper = ActionToJoints(kinematics, source.state_space, self.dt_s, config)
-        self.completion_rule = CompletionStop(self.threshold, config.completion_steps)
+        self.completion_rule = CompletionStop(self.threshold, config.completion_steps, config.tactile_end_gate,
+                                              config.tactile_end_margin)
         self.safety = SafetyMonitor(config, kinematics.lower, kinematics.upper, manipulability)
         self.deadlines = DeadlineMonitor(self.period_s, config)
         self.recorder = recorder
@@ -274,15 +275,17 @@ class TracingRun:
         self.safety.check_robot(state, self.time_s)
         frames = self.plant.read_frames()
         self.safety.check_frames(frames, now, self.time_s)
-        found = None
-        if contact and self.extractor is not None:
+        found = free_end = None
+        if contact and self.extractor is not None and self.config.tactile_end_gate is not None:
+            found, free_end = self.extractor.extract_with_free_end(frames["tactile"].image)
+        elif contact and self.extractor is not None:
             found = self.extractor.extract(frames["tactile"].image)
         if self.source.state_space == "joint":
             state_vec = joint_vector(state.joint_positions, state.gripper)
         else:
             state_vec = cartesian_vector(self.kin.ee_pose(state.joint_positions), state.gripper)
         truth = self.plant.truth() if (contact and self.plant.sim) else None
-        obs = Observation(t, now, time_s, state, frames, state_vec, found, truth)
+        obs = Observation(t, now, time_s, state, frames, state_vec, found, truth, free_end)
         frame_age = max(0.0, now - min(frames["top"].timestamp, frames["tactile"].timestamp))
         self.latency.note_frame(t, time.perf_counter() - frame_age)
         self._unrecorded = StepRecord(obs)
@@ -317,12 +320,15 @@ class TracingRun:
             observed = sa.chunk.observed_step if sa.chunk.observed_step >= 0 else sa.chunk.step
             self.latency.arm(observed, sa.chunk.frame_time, self.streamer.serial if self.remote else -1)
         stop_completion = sa.stop_completion if math.isfinite(sa.stop_completion) else sa.completion
-        if stop_completion is not None and self.completion_rule.update(stop_completion):
-            self.event("completion", f"predicted completion {stop_completion:.3f} >= {self.threshold:g} for "
-                       f"{self.completion_rule.steps} steps", value=stop_completion, step=obs.step,
-                       chunk_step=sa.stop_chunk_step)
+        rule = self.completion_rule
+        if stop_completion is not None and rule.update(stop_completion, obs.free_end):
+            why = (f"predicted completion {stop_completion:.3f} >= {self.threshold:g}" if rule.reason == "completion"
+                   else f"free end {obs.free_end.ahead_fraction:.2f} of the pad ahead, completion "
+                        f"{stop_completion:.3f} >= {rule.tactile_end_gate:g},")
+            self.event("completion", f"{why} for {rule.steps} steps", value=stop_completion, step=obs.step,
+                       chunk_step=sa.stop_chunk_step, rule=rule.reason)
             self._publish(StepRecord(obs, sa, completion_stop=True))
-            self.request_stop("completion", ControllerState.COMPLETED, "trace complete")
+            self.request_stop(rule.reason, ControllerState.COMPLETED, "trace complete")
             return False
         target = self.mapper.map(sa.action, sa.next_action)
         verdict = self.safety.check_manipulability(target.q, obs.time_s)
