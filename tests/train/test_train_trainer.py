@@ -122,12 +122,10 @@ def test_same_seed_same_run(synthetic_data, tmp_path):
 
 
 @pytest.mark.slow
-def test_compiled_training_follows_eager_training_and_saves_plain_checkpoints(synthetic_data, tmp_path, monkeypatch):
+def test_compiled_training_follows_eager_training_and_saves_plain_checkpoints(synthetic_data, tmp_path):
     """compile=True: the same losses as eager (inductor drawing its random numbers as eager does), and a
     checkpoint that loads into the plain, uncompiled network (no ``_orig_mod.`` prefixes)."""
     import torch._inductor.config as inductor_config
-
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
 
     def run(compiled: bool, name: str):
         cfg = tiny_config(epochs=2, compile=compiled, **NO_JITTER)
@@ -137,7 +135,10 @@ def test_compiled_training_follows_eager_training_and_saves_plain_checkpoints(sy
         return [x for r in h for x in (r.train["total"], r.val.get("total"))]
 
     torch._dynamo.reset()
-    eager, compiled = run(False, "eager"), run(True, "compiled")
+    # torch's own scoped patch: monkeypatch's undo left the option missing from the config
+    # module, and a later torch.export in the same process failed on it
+    with inductor_config.patch(fallback_random=True):
+        eager, compiled = run(False, "eager"), run(True, "compiled")
     torch._dynamo.reset()
     assert compiled == pytest.approx(eager, rel=1e-4)
     model, _, _, _ = load_checkpoint(tmp_path / "compiled" / "checkpoints" / "last")
