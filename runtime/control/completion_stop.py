@@ -49,7 +49,8 @@ class CompletionStop:
         if tactile_end_gate is not None and not (0.0 <= tactile_end_gate <= 1.0):
             raise ConfigError("tactile_end_gate", tactile_end_gate, "expected None or a value in [0, 1]")
         if not (-0.5 <= tactile_end_margin <= 0.5):
-            raise ConfigError("tactile_end_margin", tactile_end_margin, "expected a fraction of the image width in [-0.5, 0.5]")
+            raise ConfigError("tactile_end_margin", tactile_end_margin,
+                              "expected a fraction of the image width in [-0.5, 0.5]")
         self.threshold, self.steps = float(threshold), int(steps)
         self.tactile_end_gate, self.tactile_end_margin = tactile_end_gate, float(tactile_end_margin)
         self.consecutive = 0

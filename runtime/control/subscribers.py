@@ -98,7 +98,7 @@ class TelemetryTracker(RunSubscriber):
             cu, cv = (tactile.shape[1] - 1) / 2.0, (tactile.shape[0] - 1) / 2.0
             tel.contact = {"present": True, "u": float(contact.u), "v": float(contact.v),
                            "offset_px": float(math.hypot(contact.u - cu, contact.v - cv))}
-        self.views = {"top": obs.frames["top"].image, "tactile": draw_contact(tactile, contact)}
+        self.views = {"top": obs.frames["top"].image, "tactile": draw_contact(tactile, contact, free_end=obs.free_end)}
         if record.action is not None:
             tel.completion = record.action.completion
         if record.manipulability is not None:

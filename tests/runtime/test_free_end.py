@@ -43,7 +43,8 @@ def test_the_end_is_on_whichever_side_the_band_stops():
 def test_a_band_along_the_bottom_border_still_shows_its_end():
     """Touching the border it runs along does not clip the end (only a border it could leave through does)."""
     end = find_free_end(_band((-5, N - 3), (60, N - 3)))
-    assert end is not None and end.u == pytest.approx(60, abs=1.5)  # the border clips the width: cap radius 0.6 px short
+    # the border clips the band's width, so the cap radius taken off is 0.6 px short
+    assert end is not None and end.u == pytest.approx(60, abs=1.5)
 
 
 @pytest.mark.parametrize("mask", [
@@ -141,3 +142,16 @@ def test_the_bundled_policy_stops_at_a_shorter_unseen_napkin_by_touch():
     assert [t["outcome"] for t in paper] == ["over_tracing"] * 2, paper
     assert [(t["outcome"], t["stop_reason"]) for t in touch] == [("success", "tactile_end")] * 2, touch
     assert all(abs(t["end_error_m"]) < 0.015 for t in touch), touch
+
+
+def test_the_live_view_draws_the_end_as_a_bar_across_the_band():
+    """draw_contact marks the free end in its own colour, across the band at the end; nothing else changes."""
+    from vitac.runtime.contact import draw_contact
+
+    image = np.zeros((N, N, 3), np.uint8)
+    end = FreeEnd(u=60.0, v=40.0, direction=(1.0, 0.0), ahead_px=12.5, width_px=8.0, image_width_px=N)
+    out = draw_contact(image, None, free_end=end)
+    marked = np.argwhere((out == (255, 220, 0)).all(axis=2))
+    assert len(marked) > 0 and image.sum() == 0
+    assert np.abs(marked[:, 1] - 60).max() <= 2 and marked[:, 0].min() <= 34 and marked[:, 0].max() >= 46
+    assert np.array_equal(draw_contact(image, None), image)
