@@ -38,10 +38,11 @@ pixels of the mask, reported in input pixels.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import cv2
 import numpy as np
+
+from vitac.runtime.contact.shape_fit import line_in_box
 
 __all__ = ["FreeEnd", "find_free_end"]
 
@@ -70,16 +71,6 @@ class FreeEnd:
     def ahead_fraction(self) -> float:
         """``ahead_px`` as a fraction of the image width (unit-free: any pad, any resolution)."""
         return self.ahead_px / self.image_width_px
-
-
-def _axis_exit(centre: np.ndarray, axis: np.ndarray, w: int, h: int) -> tuple[float, float]:
-    """Parameters ``(t0, t1)`` where the line ``centre + t axis`` leaves ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``."""
-    t0, t1 = -math.inf, math.inf
-    for p, dk, hi in ((centre[0], axis[0], w - 0.5), (centre[1], axis[1], h - 0.5)):
-        if abs(dk) > 1e-12:
-            a, b = (-0.5 - p) / dk, (hi - p) / dk
-            t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
-    return t0, t1
 
 
 def find_free_end(mask: np.ndarray, f: int = 1, *, image_width_px: int | None = None, exit_cos: float = 0.2,
@@ -113,7 +104,7 @@ def find_free_end(mask: np.ndarray, f: int = 1, *, image_width_px: int | None = 
         return None
     h, w = mask.shape[:2]
     reach = max(width, 2.0)
-    t0, t1 = _axis_exit(m, axis, w, h)
+    t0, t1 = line_in_box(float(m[0]), float(m[1]), (float(axis[0]), float(axis[1])), w, h)  # m is inside
 
     def clipped(sel: np.ndarray, gap: float) -> bool:
         if gap < 1.5:

@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["fit_contour"]
+__all__ = ["fit_contour", "line_in_box"]
 
 
 def fit_contour(contour: np.ndarray, shape: tuple[int, int], min_ellipse_points: int
@@ -79,10 +79,9 @@ def _pca(contour: np.ndarray, pts: np.ndarray) -> tuple[float, float, float, flo
     return float(cu), float(cv_), angle, 4 * math.sqrt(l1) + 1.0, 4 * math.sqrt(l2) + 1.0, "pca"
 
 
-def _clip_line_to_box(u: float, v: float, angle: float, w: int, h: int
-                      ) -> tuple[tuple[float, float], tuple[float, float]] | None:
-    """End points of the line through ``(u, v)`` at ``angle`` inside ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``."""
-    d = (math.cos(angle), math.sin(angle))
+def line_in_box(u: float, v: float, d: tuple[float, float], w: int, h: int) -> tuple[float, float] | None:
+    """Parameters ``(t0, t1)`` of the line ``(u, v) + t d`` inside ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``
+    (None: it misses the box)."""
     t0, t1 = -math.inf, math.inf
     for p, dk, hi in ((u, d[0], w - 0.5), (v, d[1], h - 0.5)):
         if abs(dk) < 1e-12:
@@ -91,6 +90,15 @@ def _clip_line_to_box(u: float, v: float, angle: float, w: int, h: int
             continue
         a, b = (-0.5 - p) / dk, (hi - p) / dk
         t0, t1 = max(t0, min(a, b)), min(t1, max(a, b))
-    if t0 > t1:
+    return None if t0 > t1 else (t0, t1)
+
+
+def _clip_line_to_box(u: float, v: float, angle: float, w: int, h: int
+                      ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """End points of the line through ``(u, v)`` at ``angle`` inside ``[-0.5, w - 0.5] x [-0.5, h - 0.5]``."""
+    d = (math.cos(angle), math.sin(angle))
+    span = line_in_box(u, v, d, w, h)
+    if span is None:
         return None
+    t0, t1 = span
     return (u + t0 * d[0], v + t0 * d[1]), (u + t1 * d[0], v + t1 * d[1])

@@ -66,6 +66,13 @@ class CompletionStop:
         return (self.tactile_end_gate is not None and free_end is not None and math.isfinite(completion)
                 and completion >= self.tactile_end_gate and free_end.ahead_fraction <= self.tactile_end_margin)
 
+    def describe(self, completion: float, free_end: FreeEnd | None = None) -> str:
+        """One line for the ``completion`` event: which rule stopped, on what values."""
+        if self.reason == "tactile_end" and free_end is not None:
+            return (f"free end {free_end.ahead_fraction:.2f} of the pad ahead, completion {completion:.3f} >= "
+                    f"{self.tactile_end_gate:g}, for {self.steps} steps")
+        return f"predicted completion {completion:.3f} >= {self.threshold:g} for {self.steps} steps"
+
     def update(self, completion: float, free_end: FreeEnd | None = None) -> bool:
         """Feed ``Î_t`` of the step just taken (and the free end seen, if any); True once a rule says stop."""
         if math.isfinite(completion) and completion >= self.threshold:

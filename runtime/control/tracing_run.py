@@ -276,10 +276,10 @@ class TracingRun:
         frames = self.plant.read_frames()
         self.safety.check_frames(frames, now, self.time_s)
         found = free_end = None
-        if contact and self.extractor is not None and self.config.tactile_end_gate is not None:
-            found, free_end = self.extractor.extract_with_free_end(frames["tactile"].image)
-        elif contact and self.extractor is not None:
-            found = self.extractor.extract(frames["tactile"].image)
+        if contact and self.extractor is not None:  # the end only where the stop rule looks for it
+            found, free_end = (self.extractor.extract_with_free_end(frames["tactile"].image)
+                               if self.config.tactile_end_gate is not None else
+                               (self.extractor.extract(frames["tactile"].image), None))
         if self.source.state_space == "joint":
             state_vec = joint_vector(state.joint_positions, state.gripper)
         else:
@@ -322,11 +322,8 @@ class TracingRun:
         stop_completion = sa.stop_completion if math.isfinite(sa.stop_completion) else sa.completion
         rule = self.completion_rule
         if stop_completion is not None and rule.update(stop_completion, obs.free_end):
-            why = (f"predicted completion {stop_completion:.3f} >= {self.threshold:g}" if rule.reason == "completion"
-                   else f"free end {obs.free_end.ahead_fraction:.2f} of the pad ahead, completion "
-                        f"{stop_completion:.3f} >= {rule.tactile_end_gate:g},")
-            self.event("completion", f"{why} for {rule.steps} steps", value=stop_completion, step=obs.step,
-                       chunk_step=sa.stop_chunk_step, rule=rule.reason)
+            self.event("completion", rule.describe(stop_completion, obs.free_end), value=stop_completion,
+                       step=obs.step, chunk_step=sa.stop_chunk_step, rule=rule.reason)
             self._publish(StepRecord(obs, sa, completion_stop=True))
             self.request_stop(rule.reason, ControllerState.COMPLETED, "trace complete")
             return False
