@@ -106,6 +106,27 @@ def _end(ahead_fraction: float) -> FreeEnd:
     return FreeEnd(u=0.0, v=0.0, direction=(1.0, 0.0), ahead_px=ahead_fraction * N, width_px=8.0, image_width_px=N)
 
 
+@pytest.mark.parametrize("name", ["gsmini_a_bead.png", "gsmini_a_key.png", "gsmini_a_seed.png", "gsmini_b_ball.png"])
+def test_no_end_on_real_gelsight_imprints_that_lie_wholly_inside_the_pad(name):
+    """Real GelSight Mini frames (tests/data/real_tactile): a bead, a key, seeds, a ball.
+
+    Each imprint lies inside the pad (no side of it leaves the image), so there is no free end
+    to report, with the frame's own no-contact reference (the ball: another session's). None of
+    the set's frames shows an object's end; docs/controller.md lists the frames where the cue
+    does report one (the coin's rim, six DIGIT tiles against a derived reference).
+    """
+    from vitac.runtime.benches.real_tactile import load_image, load_manifest
+
+    manifest, root = load_manifest()
+    entry = next(im for im in manifest["images"] if im["file"] == name)
+    refs = entry["references"]
+    ref_file = (refs.get("same_session") or refs.get("other_session"))[0]
+    extractor = ContactExtractor(reference=load_image(root, ref_file))
+    contact, end = extractor.extract_with_free_end(load_image(root, name))
+    assert contact is not None, f"{name}: the contact itself is found"
+    assert end is None, f"{name}: a free end reported at ({end.u:.0f}, {end.v:.0f}) on an imprint inside the pad"
+
+
 def test_the_tactile_end_stops_only_past_the_gate_within_the_margin_for_n_steps():
     """The end counts once Î >= gate and it is within the margin; a step without it resets the count."""
     rule = CompletionStop(0.985, 3, tactile_end_gate=0.7, tactile_end_margin=0.33)
