@@ -9,6 +9,8 @@
   tracing controller on the simulator);
 - :mod:`~vitac.runtime.evaluation.table`: the per-object / overall table of an evaluation;
 - :mod:`~vitac.runtime.evaluation.plot`: its figure (paper Fig. 6; matplotlib, optional);
+- :mod:`~vitac.runtime.evaluation.paired`: two evaluations on the same scenes, trial by trial
+  (exact McNemar test; ``make ablation``'s "paired with Ours");
 - :mod:`~vitac.runtime.evaluation.outcome_label`: a person's verdict on a recorded trial;
 - :mod:`~vitac.runtime.evaluation.report`: the table of labelled recordings (``vitac report``).
 

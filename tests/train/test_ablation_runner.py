@@ -105,6 +105,9 @@ def test_outputs_hold_the_table_results_and_figure(tmp_path):
     assert doc["variants"]["ours"]["overall"]["counts"]["success"] == 6
     assert doc["variants"]["ours"]["commands"] == ["vitac train ..."]
     assert Path(written["plot"]).read_bytes()[:4] == b"\x89PNG"
+    # the same 8 scenes: Ours traces 6 (0-5), w/o Tactile 3 (0-2): 3 only Ours', none only the variant's
+    assert "| w/o Tactile | 8 | 3 | 3 | 0 | 2 | 0.25 |" in table
+    assert doc["paired_with_ours"]["no_tactile"]["a_only"] == 3
     assert format_ablation_table(results).splitlines()[0].startswith("| Methods | Success rate (Wilson 95% CI)")
 
 
