@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from vitac.runtime.errors import InputError, VitacError
-from vitac.runtime.evaluation.paired import format_paired_table, paired_comparison
+from vitac.runtime.evaluation.paired import format_paired_table, paired_against
 
 __all__ = ["VARIANTS", "VARIANT_LABELS", "AblationPlan", "Step", "plan_ablation", "run_plan", "write_outputs",
            "format_ablation_table", "add_arguments", "run", "main"]
@@ -336,11 +336,12 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
           "Success rate with the Wilson 95 % interval; failure columns are counts over the trials; success time "
           "over successful trials (mean ± sd); completion ratio ||p_T - p_0|| / L over all trials (mean ± sd). "
           + _ENGINE_NOTE.get(s.get("engine", "geometric"), "Simulator ground truth, not the real robot."), ""]
-    ours = results.get("ours", {}).get("trials") or []  # every variant against Ours, scene by scene
-    paired = {v: paired_comparison(ours, d["trials"]) for v, d in results.items() if v != "ours" and ours and d.get("trials")}
+    paired, unpaired = paired_against((results.get("ours") or {}).get("trials") or [],  # each variant vs Ours
+                                      {v: d.get("trials") or [] for v, d in results.items() if v != "ours"})
     if paired:
         md += ["Paired with Ours (the same scenes; exact McNemar test, runtime/evaluation/paired.py):", "",
                format_paired_table({VARIANT_LABELS.get(v, v): c for v, c in paired.items()}, "Ours"), ""]
+    md += [f"- not paired with Ours: {VARIANT_LABELS.get(v, v)}: {why}" for v, why in unpaired.items()]
     for v, doc in results.items():
         objs = doc.get("objects", {})
         if objs:

@@ -22,7 +22,7 @@ from typing import Any
 
 from vitac.runtime.errors import InputError
 
-__all__ = ["mcnemar_exact_p", "paired_comparison", "format_paired_table"]
+__all__ = ["mcnemar_exact_p", "paired_comparison", "paired_against", "format_paired_table"]
 
 
 def mcnemar_exact_p(b: int, c: int) -> float:
@@ -80,6 +80,28 @@ def paired_comparison(trials_a: Iterable[Mapping[str, Any]], trials_b: Iterable[
     b_only = sum(b[k] and not a[k] for k in a)
     return {"n": len(a), "both": both, "a_only": a_only, "b_only": b_only,
             "neither": len(a) - both - a_only - b_only, "p_value": mcnemar_exact_p(a_only, b_only)}
+
+
+def paired_against(reference: list[Mapping[str, Any]], others: Mapping[str, list[Mapping[str, Any]]]
+                   ) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """Each of ``others`` (name -> trials) against ``reference``'s trials, scene by scene.
+
+    Returns:
+        ``(paired, unpaired)``: name -> :func:`paired_comparison` (reference first), and name ->
+        why it could not be paired (other scenes, e.g. a resumed run evaluated with another
+        ``--trials``), so one mismatch does not cost the other comparisons. Empty trial lists
+        (on either side) are skipped.
+    """
+    paired: dict[str, dict[str, Any]] = {}
+    unpaired: dict[str, str] = {}
+    for name, trials in others.items():
+        if not reference or not trials:
+            continue
+        try:
+            paired[name] = paired_comparison(reference, trials)
+        except InputError as exc:
+            unpaired[name] = str(exc)
+    return paired, unpaired
 
 
 def format_paired_table(comparisons: Mapping[str, Mapping[str, Any]], a_name: str) -> str:

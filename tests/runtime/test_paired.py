@@ -6,7 +6,7 @@ import math
 import pytest
 
 from vitac.runtime.errors import InputError
-from vitac.runtime.evaluation.paired import format_paired_table, mcnemar_exact_p, paired_comparison
+from vitac.runtime.evaluation.paired import format_paired_table, mcnemar_exact_p, paired_against, paired_comparison
 
 
 def _trials(outcomes: str, objects=("cable", "towel")) -> list[dict]:
@@ -60,3 +60,12 @@ def test_the_table_has_one_row_per_method():
     head, _, row = text.splitlines()
     assert "Ours only" in head and row == "| w/o Tactile | 8 | 3 | 3 | 0 | 2 | 0.25 |"
     assert math.isclose(float(row.split("|")[-2]), 0.25)
+
+
+def test_against_a_reference_a_mismatch_is_named_and_the_rest_are_paired():
+    """paired_against: one comparison per name; other scenes go to ``unpaired`` with the reason."""
+    ref = _trials("ssssdddd")
+    paired, unpaired = paired_against(ref, {"same": _trials("ddssdddd"), "short": _trials("sss"), "empty": []})
+    assert paired["same"]["a_only"] == 2 and paired["same"]["b_only"] == 0
+    assert set(unpaired) == {"short"} and "8 vs 3 trials" in unpaired["short"]
+    assert paired_against([], {"same": ref}) == ({}, {})

@@ -111,6 +111,16 @@ def test_outputs_hold_the_table_results_and_figure(tmp_path):
     assert format_ablation_table(results).splitlines()[0].startswith("| Methods | Success rate (Wilson 95% CI)")
 
 
+def test_a_variant_evaluated_on_other_scenes_is_named_not_fatal(tmp_path):
+    """A resumed run whose variant has other trials: the tables are written, that variant is not paired."""
+    written = write_outputs(tmp_path, {"no_tactile": _doc(3, n=6), "no_vision": _doc(2), "ours": _doc(6)},
+                            {"objects": "seen"}, plot=False)
+    table = Path(written["table"]).read_text()
+    assert "| w/o Vision | 8 | 2 | 4 | 0 | 2 |" in table
+    assert "not paired with Ours: w/o Tactile: " in table and "8 vs 6 trials" in table
+    assert set(json.loads(Path(written["results"]).read_text())["paired_with_ours"]) == {"no_vision"}
+
+
 def test_a_mujoco_table_says_which_engine_it_comes_from(tmp_path):
     """The table's note names the MuJoCo physics engine when the settings say so."""
     written = write_outputs(tmp_path, {"ours": _doc(5)}, {"objects": "seen", "engine": "mujoco"}, plot=False)
