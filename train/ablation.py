@@ -10,10 +10,10 @@
 4. ``vitac eval`` with ``--trials`` seeded trials per object (default 25 x 4 = 100 per
    variant; the paper ran 10 x 4) on evaluation seeds disjoint from the collection's;
 
-then writes ``OUT/table.md`` (Table I layout plus success time and completion ratio),
-``OUT/results.json`` (every variant's table, its commands and settings) and
-``OUT/ablation.png`` (paper Fig. 6: success rate with Wilson 95 % bars, completion ratio,
-success time, one bar per variant).
+then writes ``OUT/table.md`` (Table I layout plus success time and completion ratio, and each
+variant paired with Ours on the same scenes: :mod:`vitac.runtime.evaluation.paired`),
+``OUT/results.json`` (every variant's table, commands, settings) and ``OUT/ablation.png``
+(paper Fig. 6: success with Wilson 95 % bars, completion ratio, success time per variant).
 
 Variants (paper Table I, :data:`vitac.train.configuration.ABLATIONS`): ``ours``,
 ``joint_space`` (14 joints + 2 grippers as state/action), ``no_vision``, ``no_tactile``,
@@ -25,12 +25,11 @@ collects and evaluates there, ``--set-aside-failures`` trains on the expert's su
 demonstrations only, and ``--eval-set min_tcp_height_m=0.021`` gives the evaluation the
 controller's table floor, as ``make sim-model-mujoco`` does (``make ablation-mujoco``).
 
-Cost: the ``small`` preset trains 100 demonstrations in about half an hour on a 2-core CPU,
-so the full CPU run takes hours. Reduced runs: ``--episodes``, ``--epochs``, ``--trials``,
-``--image-size``, ``--max-duration``, ``--variants``. Steps whose output exists are skipped
-(``--force`` redoes them), so an interrupted run continues where it stopped. On a GPU,
-``--config paper --device cuda`` trains the paper-size variants (480² images, chunk 60;
-15,000 epochs unless ``--epochs``).
+Cost: ``small`` trains 100 demonstrations in about half an hour on a 2-core CPU, so the full
+CPU run takes hours. Reduced runs: ``--episodes``, ``--epochs``, ``--trials``, ``--image-size``,
+``--max-duration``, ``--variants``. Steps whose output exists are skipped (``--force`` redoes
+them): an interrupted run continues where it stopped. On a GPU, ``--config paper --device
+cuda`` trains the paper-size variants (480² images, chunk 60; 15,000 epochs unless ``--epochs``).
 """
 from __future__ import annotations
 
