@@ -4,7 +4,7 @@
 
     vitac eval [--model model.onnx | --policy expert] --objects shoelace,cable,towel,cloth \\
                --trials 20 --seed 0 [--workers N] [--json] [--plot eval.png] [--out eval.json] \\
-               [--set completion_threshold=0.97] [--episodes-dir DIR]
+               [--set completion_threshold=0.97] [--episodes-dir DIR] [--resume]
 
 Runs ``--trials`` seeded trials per object through the tracing controller in simulated time
 (:mod:`vitac.runtime.evaluation.run`) and prints, per object and overall, the success rate with
@@ -19,6 +19,12 @@ section IV-D, Tables I-III). ``--model`` defaults to the bundled sim policy
 an entry holding ``n``, ``counts``, ``<class>_rate`` fractions with ``<class>_interval``
 Wilson 95 % intervals for every class, ``success_time_mean_s``/``_sd_s`` and
 ``completion_ratio_mean``/``_sd``. The progress bar and logs go to stderr.
+
+With ``--out`` the document is rewritten (atomically) after every trial, ``"complete": false``
+until the last one, so an interrupted run keeps what it measured. ``--resume`` takes the trials
+of that file that this plan would rerun identically instead of running them
+(:mod:`vitac.runtime.evaluation.resume`): an interrupted run resumes, and ``--trials 25`` extends
+a ``--trials 10`` file by the 15 trials per object it lacks.
 """
 from __future__ import annotations
 
@@ -63,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     parser.add_argument("--out", type=Path, default=None, help="also write the JSON document to this file")
     parser.add_argument("--plot", type=Path, default=None, help="write the figure (paper Fig. 6) to this file")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the trials already in --out that this plan would rerun identically (same model, "
+                             "seed and settings): resume an interrupted run or extend it to more --trials")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -71,6 +80,28 @@ def _write_json(path: Path, doc: dict) -> None:
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, path)
+
+
+def _checkpointer(out: Path, cfg, resume: bool):
+    """``on_trial`` that rewrites ``out`` after every trial (``"complete": false``), reused trials included."""
+    from vitac.runtime.evaluation.config import resolve_model
+    from vitac.runtime.evaluation.table import evaluation_document
+
+    cfg = cfg.model_copy(update={"model": resolve_model(cfg.model, cfg.policy)})
+    finished: list[dict] = []
+    if resume and out.exists():
+        from vitac.runtime.evaluation.resume import reusable_trials
+        from vitac.runtime.evaluation.seeds import trial_seeds
+
+        plan = trial_seeds(cfg.seed, cfg.objects, cfg.trials)
+        finished += reusable_trials(out, cfg.model_dump(mode="json"), cfg.model, plan)
+
+    def checkpoint(trial: dict) -> None:
+        finished.append(trial)
+        ordered = sorted(finished, key=lambda t: (cfg.objects.index(t["object"]), t["index"]))
+        _write_json(out, {**evaluation_document(ordered, cfg, cfg.model), "complete": False})
+
+    return checkpoint
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--workers", ">= 1", str(args.workers))
     if args.policy == "expert" and args.model is not None:
         raise InputError("--model", "no model with --policy expert (the scripted expert needs none)", str(args.model))
+    if args.resume and args.out is None:
+        raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
         raise InputError("--plot", "a .png, .pdf, .svg or .jpg file", str(args.plot))
     controller: dict = {}
@@ -111,8 +144,10 @@ def run(args: argparse.Namespace) -> int:
             from vitac.runtime.evaluation.plot import PlotUnavailable
 
             raise PlotUnavailable("needed by --plot") from None
-    result = run_evaluation(cfg, progress=not args.no_progress)
-    doc = evaluation_document(result.trials, result.config, result.model)
+    checkpoint = _checkpointer(args.out, cfg, args.resume) if args.out is not None else None
+    result = run_evaluation(cfg, progress=not args.no_progress, on_trial=checkpoint,
+                            resume=args.out if args.resume else None)
+    doc = {**evaluation_document(result.trials, result.config, result.model), "complete": True}
     if args.out is not None:
         _write_json(args.out, doc)
     if args.plot is not None:

@@ -178,20 +178,26 @@ class EvalResult:
 
 
 def run_evaluation(config: EvalConfig, progress: bool = True,
-                   on_trial: Callable[[dict[str, Any]], None] | None = None) -> EvalResult:
+                   on_trial: Callable[[dict[str, Any]], None] | None = None,
+                   resume: str | Path | None = None) -> EvalResult:
     """Run ``config.trials`` trials per object, in ``config.workers`` processes.
 
     Args:
         config: what to run.
         progress: show a tqdm progress bar on stderr.
-        on_trial: called with each finished trial's dictionary (in completion order).
+        on_trial: called with each finished trial's dictionary (in completion order; not for
+            reused trials).
+        resume: a ``vitac eval --out`` document of an earlier run: its trials that this plan
+            would rerun identically are taken instead of run
+            (:func:`~vitac.runtime.evaluation.resume.reusable_trials`; a missing file = none).
 
     Returns:
         The :class:`EvalResult`, trials in (object, index) order whatever the worker count.
 
     Raises:
         BundledModelMissing / ModelError: no usable model. ConfigError: a bad controller
-            override. ControllerError: a trial failed.
+            override. ControllerError: a trial failed. InputError: ``resume`` does not match
+            this evaluation.
     """
     from tqdm import tqdm
 
@@ -208,10 +214,15 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
     if cfg.episodes_dir is not None:
         Path(cfg.episodes_dir).mkdir(parents=True, exist_ok=True)
     doc = cfg.model_dump(mode="json")
-    jobs = [(name, i, s, doc) for name, i, s in plan]
-    results: list[dict[str, Any] | None] = [None] * len(jobs)
-    bar = tqdm(total=len(jobs), desc=f"eval {cfg.policy}", unit="trial", disable=not progress,
-               dynamic_ncols=True, file=sys.stderr)
+    reused: dict[tuple[str, int, int], dict[str, Any]] = {}
+    if resume is not None:
+        from vitac.runtime.evaluation.resume import reusable_trials
+
+        reused = {(t["object"], int(t["index"]), int(t["seed"])): t for t in reusable_trials(resume, doc, model, plan)}
+    results: list[dict[str, Any] | None] = [reused.get(key) for key in plan]
+    jobs = [(i, (name, k, s, doc)) for i, (name, k, s) in enumerate(plan) if results[i] is None]
+    bar = tqdm(total=len(plan), initial=len(plan) - len(jobs), desc=f"eval {cfg.policy}", unit="trial",
+               disable=not progress, dynamic_ncols=True, file=sys.stderr)
 
     def done(i: int, trial: dict[str, Any]) -> None:
         results[i] = trial
@@ -221,13 +232,13 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
             on_trial(trial)
 
     try:
-        if workers <= 1:
-            for i, job in enumerate(jobs):
+        if workers <= 1 or len(jobs) <= 1:
+            for i, job in jobs:
                 done(i, _trial_job(job))
         else:
             ctx = multiprocessing.get_context("spawn")
             with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = {pool.submit(_trial_job, job): i for i, job in enumerate(jobs)}
+                futures = {pool.submit(_trial_job, job): i for i, job in jobs}
                 try:
                     for fut in concurrent.futures.as_completed(futures):
                         done(futures[fut], fut.result())

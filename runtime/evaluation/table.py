@@ -48,13 +48,17 @@ def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig 
     """The ``--json`` document: ``{"objects", "groups", "overall", "trials", "config", "model"}``.
 
     ``objects`` / ``groups`` / ``overall``: :func:`evaluation_table`; ``trials``: one dictionary per trial;
-    ``config``: the evaluation settings; ``model``: the model file and its fingerprint (None for
-    the expert).
+    ``config``: the evaluation settings; ``model``: the model file, its SHA-256 (``sha256``, what
+    ``vitac eval --resume`` checks) and its metadata's dataset fingerprint (None for the expert).
     """
     table = evaluation_table(trials)
     model_doc = None
     if model is not None:
         model_doc = {"path": str(model)}
+        if Path(model).is_file():  # not a policy server's address
+            from vitac.runtime.evaluation.resume import model_sha256
+
+            model_doc["sha256"] = model_sha256(model)
         try:
             from vitac.runtime.policy import load_model_metadata
 

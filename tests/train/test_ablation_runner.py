@@ -83,6 +83,27 @@ def test_run_plan_skips_finished_steps_and_names_a_failing_one(tmp_path):
     assert "done already" in logs[0]
 
 
+def test_an_evaluation_step_is_done_only_with_all_its_trials(tmp_path, capsys):
+    """An evaluation document short of the planned trials (a smaller --trials, an interrupted run) is
+    not done: the step reruns with --resume and keeps what it has; --force deletes it first."""
+    assert main(["--dry-run", "--out", str(tmp_path), "--trials", "3", "--objects", "cable,towel",
+                 "--variants", "ours"]) == 0
+    assert "--resume" in capsys.readouterr().out.splitlines()[-1]
+    step = [s for s in plan_ablation(tmp_path, variants="ours", objects="cable,towel", trials=3).steps
+            if s.name == "eval:ours"][0]
+    assert step.trials == 6 and not step.done()
+    step.output.parent.mkdir(parents=True)
+    for n, complete, done in ((4, True, False), (6, False, False), (6, True, True)):
+        step.output.write_text(json.dumps({**_doc(2, n), "complete": complete}))
+        assert step.done() is done, (n, complete)
+    step.output.write_text(json.dumps(_doc(2, 6)))  # a document from before "complete" was written
+    assert step.done()
+    plan = AblationPlan(tmp_path, (), (Step("eval:x", ("report", str(tmp_path / "missing")), step.output, 6),), {})
+    with pytest.raises(AblationError):
+        run_plan(plan, force=True, log=lambda m: None)
+    assert not step.output.exists()
+
+
 def _doc(successes: int, n: int = 8) -> dict:
     trials = [TrialResult("cable" if i % 2 else "towel", i, "success" if i < successes else "object_dropping",
                           1.0 if i < successes else 0.5, 6.0 + 0.1 * i if i < successes else None, 7.0)
