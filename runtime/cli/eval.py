@@ -75,35 +75,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _write_json(path: Path, doc: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(doc, indent=1))
-    os.replace(tmp, path)
-
-
-def _checkpointer(out: Path, cfg, resume: bool):
-    """``on_trial`` that rewrites ``out`` after every trial (``"complete": false``), reused trials included."""
-    from vitac.runtime.evaluation.config import resolve_model
-    from vitac.runtime.evaluation.table import evaluation_document
-
-    cfg = cfg.model_copy(update={"model": resolve_model(cfg.model, cfg.policy)})
-    finished: list[dict] = []
-    if resume and out.exists():
-        from vitac.runtime.evaluation.resume import reusable_trials
-        from vitac.runtime.evaluation.seeds import trial_seeds
-
-        plan = trial_seeds(cfg.seed, cfg.objects, cfg.trials)
-        finished += reusable_trials(out, cfg.model_dump(mode="json"), cfg.model, plan)
-
-    def checkpoint(trial: dict) -> None:
-        finished.append(trial)
-        ordered = sorted(finished, key=lambda t: (cfg.objects.index(t["object"]), t["index"]))
-        _write_json(out, {**evaluation_document(ordered, cfg, cfg.model), "complete": False})
-
-    return checkpoint
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; print the table (or JSON); returns the exit status."""
     from vitac.runtime.config import build_config
@@ -144,12 +115,8 @@ def run(args: argparse.Namespace) -> int:
             from vitac.runtime.evaluation.plot import PlotUnavailable
 
             raise PlotUnavailable("needed by --plot") from None
-    checkpoint = _checkpointer(args.out, cfg, args.resume) if args.out is not None else None
-    result = run_evaluation(cfg, progress=not args.no_progress, on_trial=checkpoint,
-                            resume=args.out if args.resume else None)
+    result = run_evaluation(cfg, progress=not args.no_progress, out=args.out, resume=args.resume)
     doc = {**evaluation_document(result.trials, result.config, result.model), "complete": True}
-    if args.out is not None:
-        _write_json(args.out, doc)
     if args.plot is not None:
         from vitac.runtime.evaluation.plot import groups_from_table, plot_outcomes
 

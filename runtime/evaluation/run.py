@@ -19,6 +19,7 @@ last float bits; keep ``threads`` fixed when comparing runs bit for bit.)
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import multiprocessing
 import os
 import sys
@@ -27,7 +28,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from vitac.runtime.errors import ControllerError
+from vitac.runtime.errors import ControllerError, InputError
 from vitac.runtime.evaluation.config import EvalConfig, resolve_model
 from vitac.runtime.evaluation.outcome import Outcome, TrialResult
 from vitac.runtime.evaluation.seeds import trial_seeds
@@ -179,7 +180,7 @@ class EvalResult:
 
 def run_evaluation(config: EvalConfig, progress: bool = True,
                    on_trial: Callable[[dict[str, Any]], None] | None = None,
-                   resume: str | Path | None = None) -> EvalResult:
+                   out: str | Path | None = None, resume: bool = False) -> EvalResult:
     """Run ``config.trials`` trials per object, in ``config.workers`` processes.
 
     Args:
@@ -187,17 +188,19 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
         progress: show a tqdm progress bar on stderr.
         on_trial: called with each finished trial's dictionary (in completion order; not for
             reused trials).
-        resume: a ``vitac eval --out`` document of an earlier run: its trials that this plan
-            would rerun identically are taken instead of run
-            (:func:`~vitac.runtime.evaluation.resume.reusable_trials`; a missing file = none).
+        out: write the ``vitac eval --out`` document here, atomically after every trial
+            (``"complete": false`` until the last), so an interrupted run keeps what it measured.
+        resume: take the trials of ``out`` that this plan would rerun identically instead of
+            running them (:func:`~vitac.runtime.evaluation.resume.reusable_trials`; a missing
+            file = none): resume an interrupted run, or extend it to more trials.
 
     Returns:
         The :class:`EvalResult`, trials in (object, index) order whatever the worker count.
 
     Raises:
         BundledModelMissing / ModelError: no usable model. ConfigError: a bad controller
-            override. ControllerError: a trial failed. InputError: ``resume`` does not match
-            this evaluation.
+            override. ControllerError: a trial failed. InputError: ``resume`` without ``out``, or
+            ``out`` does not match this evaluation.
     """
     from tqdm import tqdm
 
@@ -215,10 +218,12 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
         Path(cfg.episodes_dir).mkdir(parents=True, exist_ok=True)
     doc = cfg.model_dump(mode="json")
     reused: dict[tuple[str, int, int], dict[str, Any]] = {}
-    if resume is not None:
+    if resume:
         from vitac.runtime.evaluation.resume import reusable_trials
 
-        reused = {(t["object"], int(t["index"]), int(t["seed"])): t for t in reusable_trials(resume, doc, model, plan)}
+        if out is None:
+            raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
+        reused = {(t["object"], int(t["index"]), int(t["seed"])): t for t in reusable_trials(out, doc, model, plan)}
     results: list[dict[str, Any] | None] = [reused.get(key) for key in plan]
     jobs = [(i, (name, k, s, doc)) for i, (name, k, s) in enumerate(plan) if results[i] is None]
     bar = tqdm(total=len(plan), initial=len(plan) - len(jobs), desc=f"eval {cfg.policy}", unit="trial",
@@ -226,6 +231,8 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
 
     def done(i: int, trial: dict[str, Any]) -> None:
         results[i] = trial
+        if out is not None:
+            _write_document(out, [r for r in results if r is not None], cfg, model, complete=False)
         bar.set_postfix_str(_running_rate(results), refresh=False)
         bar.update(1)
         if on_trial is not None:
@@ -254,7 +261,20 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
                     scratch.rmdir()  # only when empty: a failed trial's leftovers stay for inspection
                 except OSError:
                     pass
-    return EvalResult(cfg, [r for r in results if r is not None], model)
+    result = EvalResult(cfg, [r for r in results if r is not None], model)
+    if out is not None:
+        _write_document(out, result.trials, cfg, model, complete=True)
+    return result
+
+
+def _write_document(path: str | Path, trials: list[dict[str, Any]], cfg: EvalConfig, model: Path | None,
+                    complete: bool) -> None:
+    """The evaluation document of ``trials`` at ``path``, written atomically (temporary file, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps({**evaluation_document(trials, cfg, model), "complete": complete}, indent=1))
+    os.replace(tmp, path)
 
 
 def _running_rate(results: Sequence[dict[str, Any] | None]) -> str:
