@@ -101,11 +101,13 @@ def _bench_object(report: BenchReport, engine: str, object_name: str, duration_s
                     report.results.append(summarise(name + f"servo_step_{label}", np.asarray(steps)[held == flag],
                                                     "ms", **tag))
             medians["step"] = float(np.median(steps))
+            env.close()
             continue
         report.results.append(summarise(name + f"realtime_factor_render_{size}", factors, "x", **tag))
         report.results.append(summarise(name + f"render_top_{size}", tops, "ms", **tag))
         report.results.append(summarise(name + f"render_tactile_{size}", tactiles, "ms", **tag))
         medians[f"render_{size}"] = float(np.median(tops)) + float(np.median(tactiles))
+        env.close()
     servo_hz = 1.0 / env.servo_period
     frame_hz = servo_hz / steps_per_action(env.servo_period)
     per_sim_s = (servo_hz * medians["step"] + frame_hz * medians["render_480"]) * 1e-3
@@ -121,6 +123,7 @@ def _usable(engine: str, named: bool) -> str | None:
     try:
         env = make_environment(engine, OBJECTS[0], SIZES_PX[0])
         env.cameras["top"].read()
+        env.close()
     except SimError as exc:
         if named:
             raise

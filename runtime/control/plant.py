@@ -123,6 +123,8 @@ class SimPlant(Plant):
                 name = self.object_name
         with self.lock:
             if self.env is None or name != self.env.preset.name:
+                if self.env is not None:
+                    self.env.close()
                 make = SimEnvironment
                 if getattr(self.sim_config, "engine", "geometric") == "mujoco":  # SimConfig.engine
                     from vitac.runtime.sim.mujoco.env import MujocoEnvironment as make
@@ -156,6 +158,12 @@ class SimPlant(Plant):
 
     def start_posture(self) -> np.ndarray | None:
         return self.env.q_start.copy()
+
+    def close(self) -> None:
+        """Free the simulator's renderers (MuJoCo: now, not at a garbage collection); idempotent."""
+        with self.lock:
+            if self.env is not None:
+                self.env.close()
 
 
 class HardwarePlant(Plant):

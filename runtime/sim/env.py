@@ -175,6 +175,9 @@ class SimEnvironment:
         """A tactile frame of the untouched gel (reference for contact extraction)."""
         return self.world.tactile_reference()
 
+    def close(self) -> None:
+        """Nothing to release (the MuJoCo engine's ``close`` frees its renderers); idempotent."""
+
     def describe(self) -> dict:
         """Episode facts for metadata: object, seed, pad, layout deviations, config."""
         lay = self.world.layout

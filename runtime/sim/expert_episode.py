@@ -153,98 +153,102 @@ def run_expert_episode(object_name: str | ObjectPreset, seed: int, *, config: Si
     config = config if config is not None else SimConfig()
     kin = kinematics if kinematics is not None else shared_kinematics()
     env = make_environment(object_name, seed, config, kin)
-    preset = env.preset
-    expert_config = expert_config if expert_config is not None else expert_config_for(config.engine, preset.kind)
-    reference = env.tactile_reference()           # the untouched gel, as a teleoperation station captures it
-    extractor = ContactExtractor(reference=reference)
-    expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, expert_config, extractor)
-    gripper_cmd = np.zeros(2)
-    expert.reset(expert_seed(seed), env.tcp_poses(), gripper_cmd, env.p0, preset.length_m)
-    if writer is not None:
-        writer.set_tactile_reference(reference)
-    fps = expert_config.fps
-    if max_duration_s is None:
-        max_duration_s = (preset.length_m - config.start_arc_length_m) / expert_config.speed_mps[0] + _TIMEOUT_MARGIN_S
-    n_max = int(math.ceil(max_duration_s * fps))
-    env.robot.command_grippers(gripper_cmd)
-    q_cmd = env.q_start.copy()
-    truth = env.truth()
-    max_arc = truth.arc_length_m
-    lost_at: float | None = None
-    ik_failures = 0
-    stop_frame: int | None = None
-    end_reason = "time limit reached while holding"
-    frames = 0
-    hold_frames = int(round(expert_config.hold_s * fps))
-    margin = expert_config.safety_margin_m
-    safety = _collision_model(kin) if margin is not None else None
-    unsafe: str | None = None
-    for k in range(n_max):
-        t_frame = k / fps
-        tactile = env.cameras["tactile"].read().image
-        state = env.robot.read_state()
-        cmd = expert.step(tactile, truth.arc_length_m, t_frame)
-        ik = kin.solve_ik({"right": cmd.transform_tcp_to_world["right"]}, q_cmd)
-        if not ik.success:
-            ik_failures += 1
-            if writer is not None:
-                writer.add_event(t_frame, "ik", "IK did not converge", position_error_m=ik.position_error_m,
-                                 rotation_error_rad=ik.rotation_error_rad)
-        q_new = ik.q
+    try:
+        preset = env.preset
+        expert_config = expert_config if expert_config is not None else expert_config_for(config.engine, preset.kind)
+        reference = env.tactile_reference()           # the untouched gel, as a teleoperation station captures it
+        extractor = ContactExtractor(reference=reference)
+        expert = TactileServoExpert(env.pad, env.transform_pad_to_tcp, expert_config, extractor)
+        gripper_cmd = np.zeros(2)
+        expert.reset(expert_seed(seed), env.tcp_poses(), gripper_cmd, env.p0, preset.length_m)
         if writer is not None:
-            ee = kin.ee_pose(state.joint_positions)
-            top = env.cameras["top"].read().image if record_top else np.zeros((16, 16, 3), np.uint8)
-            sim = truth.to_dict()
-            sim.update(expert_stopped=float(cmd.stopped), expert_completion=cmd.completion,
-                       ik_position_error_m=ik.position_error_m)
-            writer.append(top=top, tactile=tactile, ee_pose=ee, joint_positions=state.joint_positions,
-                          gripper=state.gripper, qpos=cartesian_vector(ee, state.gripper), action=cmd.action,
-                          action_cartesian=cmd.action, action_joint=joint_vector(q_new, gripper_cmd),
-                          timestamp=t_frame, sim=sim)
-        frames += 1
-        if cmd.stopped and stop_frame is None:
-            stop_frame = k
-            if writer is not None:
-                writer.add_event(t_frame, "expert_stop", "the expert saw the end and stopped",
-                                 arc_length_m=truth.arc_length_m, remaining_m=preset.length_m - truth.arc_length_m)
-        if safety is not None:
-            report = safety.check(q_new)
-            if report.distance_m < margin:
-                unsafe = (f"collision: the controller's capsule check would stop this target: {report.pair[0]} "
-                          f"{1e3 * report.distance_m:.1f} mm from {report.pair[1]} (margin {1e3 * margin:.0f} mm)")
-                if writer is not None:
-                    writer.add_event(t_frame, "collision", unsafe, pair=list(report.pair),
-                                     clearance_m=report.distance_m)
-                end_reason = unsafe
-                break
-        _interpolate_and_step(env, q_cmd, q_new, (k + 1) / fps)
-        q_cmd = q_new
+            writer.set_tactile_reference(reference)
+        fps = expert_config.fps
+        if max_duration_s is None:
+            max_duration_s = ((preset.length_m - config.start_arc_length_m) / expert_config.speed_mps[0]
+                              + _TIMEOUT_MARGIN_S)
+        n_max = int(math.ceil(max_duration_s * fps))
+        env.robot.command_grippers(gripper_cmd)
+        q_cmd = env.q_start.copy()
         truth = env.truth()
-        if truth.collision is not None:
-            end_reason = f"collision: {truth.event}"
-            break
-        if not truth.holding:
-            lost_at = truth.arc_length_m
-            end_reason = f"grasp lost: {truth.event}"
-            break
-        max_arc = max(max_arc, truth.arc_length_m)
-        if stop_frame is not None and k - stop_frame >= hold_frames:
-            end_reason = "expert stopped at the end"
-            break
-    trial = evaluate_trial(trial_name or env.preset.name, seed, max_arc_reached_m=max_arc,
-                           final_arc_m=truth.arc_length_m, length_m=preset.length_m,
-                           holding_at_end=truth.holding and lost_at is None,
-                           collision=truth.collision is not None or unsafe is not None, lost_at_arc_m=lost_at,
-                           duration_s=frames / fps, reason=end_reason,
-                           completed_at_s=None if stop_frame is None else stop_frame / fps)
-    details = {"max_arc_reached_m": max_arc, "final_arc_m": truth.arc_length_m, "length_m": preset.length_m,
-               "lost_at_arc_m": lost_at, "collision": truth.collision or unsafe, "event": truth.event,
-               "stop_time_s": None if stop_frame is None else stop_frame / fps, "ik_failures": ik_failures,
-               "final_offset_m": None if math.isnan(truth.offset_m) else truth.offset_m,
-               "expert": expert.parameters()}
-    if writer is not None:
-        writer.add_event(frames / fps, "end", end_reason, outcome=trial.outcome.value)
-    return EpisodeRun(trial=trial, frames=frames, details=details)
+        max_arc = truth.arc_length_m
+        lost_at: float | None = None
+        ik_failures = 0
+        stop_frame: int | None = None
+        end_reason = "time limit reached while holding"
+        frames = 0
+        hold_frames = int(round(expert_config.hold_s * fps))
+        margin = expert_config.safety_margin_m
+        safety = _collision_model(kin) if margin is not None else None
+        unsafe: str | None = None
+        for k in range(n_max):
+            t_frame = k / fps
+            tactile = env.cameras["tactile"].read().image
+            state = env.robot.read_state()
+            cmd = expert.step(tactile, truth.arc_length_m, t_frame)
+            ik = kin.solve_ik({"right": cmd.transform_tcp_to_world["right"]}, q_cmd)
+            if not ik.success:
+                ik_failures += 1
+                if writer is not None:
+                    writer.add_event(t_frame, "ik", "IK did not converge", position_error_m=ik.position_error_m,
+                                     rotation_error_rad=ik.rotation_error_rad)
+            q_new = ik.q
+            if writer is not None:
+                ee = kin.ee_pose(state.joint_positions)
+                top = env.cameras["top"].read().image if record_top else np.zeros((16, 16, 3), np.uint8)
+                sim = truth.to_dict()
+                sim.update(expert_stopped=float(cmd.stopped), expert_completion=cmd.completion,
+                           ik_position_error_m=ik.position_error_m)
+                writer.append(top=top, tactile=tactile, ee_pose=ee, joint_positions=state.joint_positions,
+                              gripper=state.gripper, qpos=cartesian_vector(ee, state.gripper), action=cmd.action,
+                              action_cartesian=cmd.action, action_joint=joint_vector(q_new, gripper_cmd),
+                              timestamp=t_frame, sim=sim)
+            frames += 1
+            if cmd.stopped and stop_frame is None:
+                stop_frame = k
+                if writer is not None:
+                    writer.add_event(t_frame, "expert_stop", "the expert saw the end and stopped",
+                                     arc_length_m=truth.arc_length_m, remaining_m=preset.length_m - truth.arc_length_m)
+            if safety is not None:
+                report = safety.check(q_new)
+                if report.distance_m < margin:
+                    unsafe = (f"collision: the controller's capsule check would stop this target: {report.pair[0]} "
+                              f"{1e3 * report.distance_m:.1f} mm from {report.pair[1]} (margin {1e3 * margin:.0f} mm)")
+                    if writer is not None:
+                        writer.add_event(t_frame, "collision", unsafe, pair=list(report.pair),
+                                         clearance_m=report.distance_m)
+                    end_reason = unsafe
+                    break
+            _interpolate_and_step(env, q_cmd, q_new, (k + 1) / fps)
+            q_cmd = q_new
+            truth = env.truth()
+            if truth.collision is not None:
+                end_reason = f"collision: {truth.event}"
+                break
+            if not truth.holding:
+                lost_at = truth.arc_length_m
+                end_reason = f"grasp lost: {truth.event}"
+                break
+            max_arc = max(max_arc, truth.arc_length_m)
+            if stop_frame is not None and k - stop_frame >= hold_frames:
+                end_reason = "expert stopped at the end"
+                break
+        trial = evaluate_trial(trial_name or env.preset.name, seed, max_arc_reached_m=max_arc,
+                               final_arc_m=truth.arc_length_m, length_m=preset.length_m,
+                               holding_at_end=truth.holding and lost_at is None,
+                               collision=truth.collision is not None or unsafe is not None, lost_at_arc_m=lost_at,
+                               duration_s=frames / fps, reason=end_reason,
+                               completed_at_s=None if stop_frame is None else stop_frame / fps)
+        details = {"max_arc_reached_m": max_arc, "final_arc_m": truth.arc_length_m, "length_m": preset.length_m,
+                   "lost_at_arc_m": lost_at, "collision": truth.collision or unsafe, "event": truth.event,
+                   "stop_time_s": None if stop_frame is None else stop_frame / fps, "ik_failures": ik_failures,
+                   "final_offset_m": None if math.isnan(truth.offset_m) else truth.offset_m,
+                   "expert": expert.parameters()}
+        if writer is not None:
+            writer.add_event(frames / fps, "end", end_reason, outcome=trial.outcome.value)
+        return EpisodeRun(trial=trial, frames=frames, details=details)
+    finally:
+        env.close()  # its renderers now, not at a garbage collection
 
 
 def expert_parameters(seed: int, length_m: float, expert_config: ExpertConfig | None = None) -> dict:

@@ -16,8 +16,6 @@ timestep)`` physics steps). Outcomes come from the physical state
 """
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from vitac.runtime.errors import SimError
@@ -25,9 +23,10 @@ from vitac.runtime.kinematics import YumiKinematics
 from vitac.runtime.sim.cameras import SimCamera
 from vitac.runtime.sim.env import HOLDING_ARM, SLIDING_ARM, STAGED_OPENING_M
 from vitac.runtime.sim.mujoco.config import MujocoConfig
-from vitac.runtime.sim.mujoco.mj import load_mujoco, make_renderer
+from vitac.runtime.sim.mujoco.mj import load_mujoco
 from vitac.runtime.sim.mujoco.objects import (ROD_NAME, chain_qpos, hem_spec, layout_rod, rod_equality_xml,
                                               rod_geom_name, rod_spec, rod_xml, stage_equality_xml)
+from vitac.runtime.sim.mujoco.renderers import RendererPool
 from vitac.runtime.sim.mujoco.robot import MujocoRobot
 from vitac.runtime.sim.mujoco.scene import build_scene_xml, tcp_body_name
 from vitac.runtime.sim.mujoco.tactile_optics import GelSightOptics, reference_image, render_gelsight
@@ -107,7 +106,7 @@ class MujocoEnvironment:
         self.optics = GelSightOptics(pad_width_m=pad.width_m, noise_std=self.config.tactile_noise_std,
                                      gel_surface_distance_m=self.engine.tactile_camera_behind_m
                                      + self.engine.gel_indentation_m)
-        self._renderers: dict[str, object] = {}
+        self.renderers = RendererPool(m)
         self._pad_geom, self._tactile_cam = m.geom("pad_r_a").id, m.camera("tactile").id
         self._object_geoms, self._object_flexes = contact_geoms, contact_flexes
         self._rest_arc = self.spec.arc_of_vertex(np.arange(self.spec.vertices))
@@ -338,34 +337,25 @@ class MujocoEnvironment:
         return np.array(self._object_points())
 
     # ------------------------------------------------------------------ rendering
-    def _renderer(self, name: str, height: int, width: int):
-        # an OpenGL context is current in one thread only: one renderer per thread and size
-        key = f"{threading.get_ident()}:{name}:{height}x{width}"
-        if key not in self._renderers:
-            self._renderers[key] = make_renderer(self.model, height, width)
-        return self._renderers[key]
-
     def render_top(self, width: int | None = None, height: int | None = None) -> np.ndarray:
         """The top camera's RGB uint8 (height, width, 3) now (default ``config.top_size_px``)."""
         w = int(width if width is not None else self.config.top_size_px[0])
         h = int(height if height is not None else self.config.top_size_px[1])
-        r = self._renderer("top", h, w)
-        r.update_scene(self.data, camera="top")
-        return np.ascontiguousarray(r.render())
+        return self.renderers.rgb(self.data, "top", h, w)
 
     def tactile_depth(self) -> np.ndarray:
         """(H, W) depth [m] seen by the pad's camera (finger pads and links hidden: the gel is transparent to it)."""
         pad = self.config.pad
-        r = self._renderer("tactile", pad.image_height_px, pad.image_width_px)
         opt = self._mj.MjvOption()
         opt.geomgroup[1] = 0
         opt.geomgroup[3] = 0
         opt.sitegroup[:] = 0
-        r.enable_depth_rendering()
-        r.update_scene(self.data, camera="tactile", scene_option=opt)
-        depth = np.array(r.render(), dtype=float)
-        r.disable_depth_rendering()
-        return depth
+        return self.renderers.depth(self.data, "tactile", pad.image_height_px, pad.image_width_px, opt).astype(float)
+
+    def close(self) -> None:
+        """Free the offscreen renderers now (not whenever the garbage collector gets to them:
+        :mod:`~vitac.runtime.sim.mujoco.renderers`); idempotent. Rendering afterwards is a SimError."""
+        self.renderers.close()
 
     def render_tactile(self) -> np.ndarray:
         """The right gripper's GelSight-like RGB uint8 image now (pad image size).

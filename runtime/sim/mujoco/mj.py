@@ -33,6 +33,16 @@ def load_mujoco() -> Any:
     return mujoco
 
 
+def _release_context() -> None:
+    """Unbind this thread's current EGL context (other backends: nothing to do)."""
+    if os.environ.get("MUJOCO_GL") != "egl":
+        return
+    import mujoco.egl as egl
+
+    if egl.EGL_DISPLAY is not None:
+        egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_CONTEXT)
+
+
 def make_renderer(model: Any, height: int, width: int) -> Any:
     """A ``mujoco.Renderer`` of ``height`` x ``width`` [px].
 
@@ -43,8 +53,24 @@ def make_renderer(model: Any, height: int, width: int) -> Any:
     global _RENDERER
     if _RENDERER is None:
         class _Renderer(mujoco.Renderer):
-            """A renderer whose context is current in its creating thread only: freed from another one
-            (garbage collection), EGL refuses to make it current; the process frees it at exit then."""
+            """A renderer that leaves no OpenGL context bound to the thread when it returns.
+
+            With EGL (Mesa) a context stays bound to the thread that made it current, even
+            after that thread ends: closing it from any other thread is then ``EGL_BAD_ACCESS``
+            and its GL memory leaks (every evaluation trial renders in its own thread).
+            Released after construction and after every frame, any thread can close it;
+            ``render`` makes it current again first.
+            """
+
+            def __init__(self, *args: Any, **kwargs: Any) -> None:
+                super().__init__(*args, **kwargs)
+                _release_context()
+
+            def render(self, *, out: Any = None) -> Any:
+                try:
+                    return super().render(out=out)
+                finally:
+                    _release_context()
 
             def close(self) -> None:
                 try:
