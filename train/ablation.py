@@ -73,7 +73,7 @@ def run_plan(plan: AblationPlan, force: bool = False, log=print) -> dict[str, fl
         if step.done() and not force:
             log(f"[ablation {i}/{len(plan.steps)}] {step.name}: done already ({step.output})")
             continue
-        if force and step.trials is not None and step.output.exists():
+        if force and step.resumes and step.output.exists():
             step.output.unlink()  # --force redoes an evaluation: --resume would keep its trials
         log(f"[ablation {i}/{len(plan.steps)}] {step.name}: {step.shell()}")
         t0 = time.perf_counter()

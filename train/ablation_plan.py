@@ -3,13 +3,12 @@
 :func:`plan_ablation` builds (does not run) the steps of :mod:`vitac.train.ablation`:
 collect once, then per variant train, export and evaluate. Each :class:`Step` is a plain
 ``vitac`` command line (``--dry-run`` prints them) with the output whose presence means it is
-done; an evaluation step is done only when its document holds every planned trial, and is
-otherwise rerun with ``vitac eval --resume`` (the trials it has are kept).
+done; an evaluation step always runs, with ``vitac eval --resume``: it runs only the trials its
+document lacks, after checking the document was made by the same model and settings.
 """
 from __future__ import annotations
 
 import dataclasses
-import json
 import shlex
 import sys
 from collections.abc import Sequence
@@ -17,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 from vitac.runtime.errors import InputError
-from vitac.runtime.sim.cli import parse_objects
 
 __all__ = ["VARIANTS", "VARIANT_LABELS", "Step", "AblationPlan", "plan_ablation"]
 
@@ -48,24 +46,19 @@ class Step:
         argv: the ``vitac`` arguments (run as ``python -m vitac ARGV``).
         output: the file whose existence means the step is done (the command's own output, or
             a ``.done`` mark the runner writes after a command whose output is a directory).
-        trials: for an evaluation, the trials it plans: done only when ``output`` is a complete
-            document of that many; else it reruns with ``--resume``, keeping the trials it has.
+        resumes: the command resumes from its own output (an evaluation, ``vitac eval --resume``):
+            it always runs, and runs only what the output lacks; it checks that the output was
+            made by the same model and settings, which the output's presence alone cannot say.
     """
 
     name: str
     argv: tuple[str, ...]
     output: Path
-    trials: int | None = None
+    resumes: bool = False
 
     def done(self) -> bool:
-        """Whether the output exists (and, for an evaluation, holds all its trials)."""
-        if not self.output.exists() or self.trials is None:
-            return self.output.exists()
-        try:
-            doc = json.loads(self.output.read_text())
-        except ValueError:
-            return False
-        return doc.get("complete", True) and len(doc.get("trials", ())) == self.trials
+        """Whether the step can be skipped: its output exists and it does not resume from it."""
+        return self.output.exists() and not self.resumes
 
     def command(self) -> list[str]:
         """The full command line."""
@@ -202,7 +195,7 @@ def plan_ablation(out: str | Path, *, variants: str | Sequence[str] = "all", obj
             ev += ["--set", kv]
         if max_duration_s is not None:
             ev += ["--max-duration", str(max_duration_s)]
-        steps.append(Step(f"eval:{v}", tuple(ev), out / "eval" / f"{v}.json", trials * len(parse_objects(objects))))
+        steps.append(Step(f"eval:{v}", tuple(ev), out / "eval" / f"{v}.json", resumes=True))
     settings = {"variants": list(names), "objects": objects, "episodes": episodes, "epochs": epochs,
                 "trials": trials, "seed": seed, "config": config, "image_size": net, "collect_size": render,
                 "max_duration_s": max_duration_s, "workers": workers, "device": device, "batch_size": batch_size,

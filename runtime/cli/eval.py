@@ -4,7 +4,7 @@
 
     vitac eval [--model model.onnx | --policy expert] --objects shoelace,cable,towel,cloth \\
                --trials 20 --seed 0 [--workers N] [--json] [--plot eval.png] [--out eval.json] \\
-               [--set completion_threshold=0.97] [--episodes-dir DIR] [--resume]
+               [--set completion_threshold=0.97] [--episodes-dir DIR] [--resume | --overwrite]
 
 Runs ``--trials`` seeded trials per object through the tracing controller in simulated time
 (:mod:`vitac.runtime.evaluation.run`) and prints, per object and overall, the success rate with
@@ -24,7 +24,8 @@ With ``--out`` the document is rewritten (atomically) after every trial, ``"comp
 until the last one, so an interrupted run keeps what it measured. ``--resume`` takes the trials
 of that file that this plan would rerun identically instead of running them
 (:mod:`vitac.runtime.evaluation.resume`): an interrupted run resumes, and ``--trials 25`` extends
-a ``--trials 10`` file by the 15 trials per object it lacks.
+a ``--trials 10`` file by the 15 trials per object it lacks. An existing ``--out`` is refused
+unless ``--resume`` or ``--overwrite`` says what to do with it.
 """
 from __future__ import annotations
 
@@ -72,6 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="reuse the trials already in --out that this plan would rerun identically (same model, "
                              "seed and settings): resume an interrupted run or extend it to more --trials")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --out (without it or --resume, an existing file is refused)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -81,7 +84,6 @@ def run(args: argparse.Namespace) -> int:
     from vitac.runtime.evaluation.config import EvalConfig
     from vitac.runtime.evaluation.outcome import format_outcome_table
     from vitac.runtime.evaluation.run import run_evaluation
-    from vitac.runtime.evaluation.table import evaluation_document
     from vitac.runtime.sim.cli import parse_objects
 
     if args.trials < 1:
@@ -90,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--workers", ">= 1", str(args.workers))
     if args.policy == "expert" and args.model is not None:
         raise InputError("--model", "no model with --policy expert (the scripted expert needs none)", str(args.model))
+    if args.resume and args.overwrite:
+        raise InputError("--resume/--overwrite", "one of them (extend the file, or replace it)", "both")
     if args.resume and args.out is None:
         raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
@@ -115,8 +119,9 @@ def run(args: argparse.Namespace) -> int:
             from vitac.runtime.evaluation.plot import PlotUnavailable
 
             raise PlotUnavailable("needed by --plot") from None
-    result = run_evaluation(cfg, progress=not args.no_progress, out=args.out, resume=args.resume)
-    doc = {**evaluation_document(result.trials, result.config, result.model), "complete": True}
+    result = run_evaluation(cfg, progress=not args.no_progress, out=args.out, resume=args.resume,
+                            overwrite=args.overwrite)
+    doc = {**result.to_dict(), "complete": True}
     if args.plot is not None:
         from vitac.runtime.evaluation.plot import groups_from_table, plot_outcomes
 

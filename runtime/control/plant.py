@@ -123,12 +123,12 @@ class SimPlant(Plant):
                 name = self.object_name
         with self.lock:
             if self.env is None or name != self.env.preset.name:
-                if self.env is not None:
-                    self.env.close()
                 make = SimEnvironment
                 if getattr(self.sim_config, "engine", "geometric") == "mujoco":  # SimConfig.engine
                     from vitac.runtime.sim.mujoco.env import MujocoEnvironment as make
-                self.env = make(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
+                old, self.env = self.env, make(name, seed=seed, config=self.sim_config, kinematics=self.kinematics)
+                if old is not None:  # only once the new one stands: a failed build keeps the old scene
+                    old.close()
                 self.kinematics = self.env.kinematics
                 if staged:
                     self.env.reset(seed, staged=True)

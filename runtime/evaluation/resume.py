@@ -13,7 +13,12 @@ so a stored trial can stand for a rerun when
 2. the model is the same file: the document's ``model.sha256`` equals the model's SHA-256
    (a document written before the fingerprint was stored must name the same path; a warning
    says the contents could not be checked);
-3. the stored trial's ``(object, index, seed)`` is one of the plan's.
+3. the libraries that compute a trial are the same versions (:func:`trial_environment`:
+   MuJoCo and its OpenGL backend on that engine, onnxruntime for an ONNX policy; a document
+   from before they were stored is accepted with a warning);
+4. the stored trial's ``(object, index, seed)`` is one of the plan's.
+
+A policy served over the network (``ws://``) cannot be fingerprinted: it is never resumed.
 
 A document holding trials *outside* the plan (more trials, other objects) is refused rather
 than overwritten with fewer: nothing a long run measured is dropped silently.
@@ -23,13 +28,15 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
+from importlib import metadata
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from vitac.runtime.errors import InputError
 
-__all__ = ["TRIAL_SETTINGS", "model_sha256", "reusable_trials"]
+__all__ = ["TRIAL_SETTINGS", "model_sha256", "trial_environment", "reusable_trials"]
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +53,30 @@ def model_sha256(path: str | Path) -> str:
     return f"sha256:{digest.hexdigest()}"
 
 
+def _version(*packages: str) -> str | None:
+    for name in packages:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def trial_environment(config: dict[str, Any]) -> dict[str, Any]:
+    """The library versions that shape this evaluation's trials (module docstring, rule 3).
+
+    ``mujoco`` and ``mujoco_gl`` (the backend its workers will render with) on the MuJoCo engine,
+    ``onnxruntime`` for an ONNX policy; nothing for the geometric engine's expert.
+    """
+    env: dict[str, Any] = {}
+    if (config.get("sim") or {}).get("engine") == "mujoco":
+        env["mujoco"] = _version("mujoco")
+        env["mujoco_gl"] = os.environ.get("MUJOCO_GL") or "egl"  # what mj.load_mujoco sets when unset
+    if config.get("policy") == "onnx":
+        env["onnxruntime"] = _version("onnxruntime", "onnxruntime-gpu")
+    return env
+
+
 def _read(path: Path) -> dict[str, Any]:
     try:
         doc = json.loads(path.read_text())
@@ -58,6 +89,11 @@ def _read(path: Path) -> dict[str, Any]:
 
 
 def _check_model(path: Path, stored: dict[str, Any] | None, model: Path | None) -> None:
+    from vitac.runtime.remote.address import is_remote_model
+
+    if model is not None and is_remote_model(model):
+        raise InputError(f"--resume {path}: model", "a model file (its SHA-256 is checked)",
+                         f"a policy server {model} (its model cannot be fingerprinted: run without --resume)")
     if model is None or stored is None:
         if (model is None) != (stored is None):
             raise InputError(f"--resume {path}: model", str(model), str(stored and stored.get("path")))
@@ -101,6 +137,13 @@ def reusable_trials(path: str | Path, config: dict[str, Any], model: Path | None
         if stored.get(key) != config.get(key):
             raise InputError(f"--resume {path}: config.{key}", repr(config.get(key)), repr(stored.get(key)))
     _check_model(path, doc.get("model"), model)
+    stored_env, current_env = doc.get("environment"), trial_environment(config)
+    if stored_env is None:
+        log.warning("%s stores no library versions (written before they were kept): not checked", path)
+    else:
+        for key, value in current_env.items():
+            if stored_env.get(key) != value:
+                raise InputError(f"--resume {path}: environment.{key}", repr(value), repr(stored_env.get(key)))
     wanted = {(o, int(i), int(s)) for o, i, s in plan}
     reused, outside = [], []
     for n, trial in enumerate(doc["trials"]):

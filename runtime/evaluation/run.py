@@ -161,8 +161,10 @@ class EvalResult:
         model: the model file (None for the expert).
     """
 
-    def __init__(self, config: EvalConfig, trials: list[dict[str, Any]], model: Path | None):
+    def __init__(self, config: EvalConfig, trials: list[dict[str, Any]], model: Path | None,
+                 model_doc: dict[str, Any] | None = None, environment: dict[str, Any] | None = None):
         self.config, self.trials, self.model = config, trials, model
+        self.model_doc, self.environment = model_doc, environment
 
     @property
     def results(self) -> list[TrialResult]:
@@ -175,12 +177,12 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The ``vitac eval --json`` document (:func:`evaluation_document`)."""
-        return evaluation_document(self.trials, self.config, self.model)
+        return evaluation_document(self.trials, self.config, self.model, self.model_doc, self.environment)
 
 
 def run_evaluation(config: EvalConfig, progress: bool = True,
                    on_trial: Callable[[dict[str, Any]], None] | None = None,
-                   out: str | Path | None = None, resume: bool = False) -> EvalResult:
+                   out: str | Path | None = None, resume: bool = False, overwrite: bool = False) -> EvalResult:
     """Run ``config.trials`` trials per object, in ``config.workers`` processes.
 
     Args:
@@ -193,14 +195,17 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
         resume: take the trials of ``out`` that this plan would rerun identically instead of
             running them (:func:`~vitac.runtime.evaluation.resume.reusable_trials`; a missing
             file = none): resume an interrupted run, or extend it to more trials.
+        overwrite: replace an existing ``out`` (without it, or ``resume``, an existing file is
+            refused: its trials are not silently replaced by the first checkpoint).
 
     Returns:
         The :class:`EvalResult`, trials in (object, index) order whatever the worker count.
 
     Raises:
         BundledModelMissing / ModelError: no usable model. ConfigError: a bad controller
-            override. ControllerError: a trial failed. InputError: ``resume`` without ``out``, or
-            ``out`` does not match this evaluation.
+            override. ControllerError: a trial failed (the trials that finished are in ``out``).
+            InputError: ``resume`` without ``out``; ``out`` exists without ``resume`` or
+            ``overwrite``; ``out`` does not match this evaluation.
     """
     from tqdm import tqdm
 
@@ -216,14 +221,18 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
         cfg = cfg.model_copy(update={"threads": 1})
     if cfg.episodes_dir is not None:
         Path(cfg.episodes_dir).mkdir(parents=True, exist_ok=True)
-    doc = cfg.model_dump(mode="json")
-    reused: dict[tuple[str, int, int], dict[str, Any]] = {}
-    if resume:
-        from vitac.runtime.evaluation.resume import reusable_trials
+    from vitac.runtime.evaluation.resume import reusable_trials, trial_environment
+    from vitac.runtime.evaluation.table import model_document
 
-        if out is None:
-            raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
-        reused = {(t["object"], int(t["index"]), int(t["seed"])): t for t in reusable_trials(out, doc, model, plan)}
+    doc = cfg.model_dump(mode="json")
+    if resume and out is None:
+        raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
+    if out is not None and Path(out).exists() and not (resume or overwrite):
+        raise InputError(f"--out {out}", "a new file, or --resume to extend it, or --overwrite to replace it",
+                         "the file exists")
+    reused = {(t["object"], int(t["index"]), int(t["seed"])): t
+              for t in (reusable_trials(out, doc, model, plan) if resume else ())}
+    model_doc, environment = model_document(model), trial_environment(doc)  # once: the model file is hashed
     results: list[dict[str, Any] | None] = [reused.get(key) for key in plan]
     jobs = [(i, (name, k, s, doc)) for i, (name, k, s) in enumerate(plan) if results[i] is None]
     bar = tqdm(total=len(plan), initial=len(plan) - len(jobs), desc=f"eval {cfg.policy}", unit="trial",
@@ -232,7 +241,8 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
     def done(i: int, trial: dict[str, Any]) -> None:
         results[i] = trial
         if out is not None:
-            _write_document(out, [r for r in results if r is not None], cfg, model, complete=False)
+            _write_document(out, EvalResult(cfg, [r for r in results if r is not None], model, model_doc,
+                                            environment), complete=False)
         bar.set_postfix_str(_running_rate(results), refresh=False)
         bar.update(1)
         if on_trial is not None:
@@ -252,6 +262,10 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
                 except BaseException:
                     for fut in futures:
                         fut.cancel()
+                    pool.shutdown(wait=True)  # the trials already running finish: keep them
+                    for fut, i in futures.items():
+                        if results[i] is None and fut.done() and not fut.cancelled() and fut.exception() is None:
+                            done(i, fut.result())
                     raise
     finally:
         bar.close()
@@ -261,19 +275,18 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
                     scratch.rmdir()  # only when empty: a failed trial's leftovers stay for inspection
                 except OSError:
                     pass
-    result = EvalResult(cfg, [r for r in results if r is not None], model)
+    result = EvalResult(cfg, [r for r in results if r is not None], model, model_doc, environment)
     if out is not None:
-        _write_document(out, result.trials, cfg, model, complete=True)
+        _write_document(out, result, complete=True)
     return result
 
 
-def _write_document(path: str | Path, trials: list[dict[str, Any]], cfg: EvalConfig, model: Path | None,
-                    complete: bool) -> None:
-    """The evaluation document of ``trials`` at ``path``, written atomically (temporary file, rename)."""
+def _write_document(path: str | Path, result: EvalResult, complete: bool) -> None:
+    """``result``'s document at ``path`` with ``complete``, written atomically (temporary file, rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps({**evaluation_document(trials, cfg, model), "complete": complete}, indent=1))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    tmp.write_text(json.dumps({**result.to_dict(), "complete": complete}, indent=1))
     os.replace(tmp, path)
 
 

@@ -11,7 +11,7 @@ from vitac.runtime.evaluation.outcome import OUTCOMES, TrialResult, outcome_tabl
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from vitac.runtime.evaluation.config import EvalConfig
 
-__all__ = ["evaluation_table", "evaluation_document"]
+__all__ = ["evaluation_table", "evaluation_document", "model_document"]
 
 log = logging.getLogger(__name__)
 
@@ -44,14 +44,27 @@ def evaluation_table(trials: Iterable[TrialResult | Mapping[str, Any]]) -> dict[
 
 
 def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig | None = None,
-                        model: Path | None = None) -> dict[str, Any]:
-    """The ``--json`` document: ``{"objects", "groups", "overall", "trials", "config", "model"}``.
+                        model: Path | None = None, model_doc: dict[str, Any] | None = None,
+                        environment: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``--json`` document: ``{"objects", "groups", "overall", "trials", "config", "model"[, "environment"]}``.
 
     ``objects`` / ``groups`` / ``overall``: :func:`evaluation_table`; ``trials``: one dictionary per trial;
-    ``config``: the evaluation settings; ``model``: the model file, its SHA-256 (``sha256``, what
-    ``vitac eval --resume`` checks) and its metadata's dataset fingerprint (None for the expert).
+    ``config``: the evaluation settings; ``model``: ``model_doc``, else :func:`model_document` of
+    ``model``; ``environment``: the library versions that shape a trial
+    (:func:`~vitac.runtime.evaluation.resume.trial_environment`), when given.
     """
     table = evaluation_table(trials)
+    doc = {"objects": table["objects"], "groups": table["groups"], "overall": table["overall"],
+           "trials": [dict(t) for t in trials], "config": config.model_dump(mode="json") if config is not None else None,
+           "model": model_doc if model_doc is not None else model_document(model)}
+    if environment is not None:
+        doc["environment"] = dict(environment)
+    return doc
+
+
+def model_document(model: Path | None) -> dict[str, Any] | None:
+    """The model file, its SHA-256 (``sha256``, what ``vitac eval --resume`` checks) and its metadata's
+    dataset fingerprint, state space, chunk size and rate (None for the expert)."""
     model_doc = None
     if model is not None:
         model_doc = {"path": str(model)}
@@ -68,6 +81,4 @@ def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig 
                     model_doc[key] = getattr(meta, key)
         except Exception as exc:  # the table is still valid without the model's description
             log.debug("model metadata not read: %s", exc)
-    return {"objects": table["objects"], "groups": table["groups"], "overall": table["overall"],
-            "trials": [dict(t) for t in trials],
-            "config": config.model_dump(mode="json") if config is not None else None, "model": model_doc}
+    return model_doc

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+from pathlib import Path
 
 import pytest
 
@@ -52,6 +53,16 @@ def test_resume_runs_only_the_missing_trials_and_equals_a_fresh_run(tmp_path, co
     assert counted == []
 
 
+def test_a_parallel_resume_equals_a_serial_run(tmp_path):
+    """--resume with two worker processes runs the missing trials there and gives the serial run's document."""
+    out, serial = tmp_path / "eval.json", tmp_path / "serial.json"
+    assert main([*BASE, "--trials", "1", "--out", str(out)]) == 0
+    assert main([*BASE, "--trials", "2", "--out", str(out), "--resume", "--workers", "2"]) == 0
+    assert main([*BASE, "--trials", "2", "--out", str(serial)]) == 0
+    a, b = json.loads(out.read_text()), json.loads(serial.read_text())
+    assert [_key(t) for t in a["trials"]] == [_key(t) for t in b["trials"]] and a["complete"] is True
+
+
 def test_an_interrupted_run_keeps_its_trials_and_resumes(tmp_path, monkeypatch):
     """Each finished trial is checkpointed to --out ("complete": false); --resume runs the rest."""
     out = tmp_path / "eval.json"
@@ -89,7 +100,16 @@ def test_resume_refuses_other_settings_and_a_document_it_would_cut(tmp_path, cap
     assert "1 trial(s) outside it: cable #1" in err and "extended, never cut" in err
     assert main([*BASE, "--trials", "2", "--objects", "cable", "--resume"]) == 1
     assert "--out FILE" in capsys.readouterr().err
-    assert out.read_text() == before
+    assert main([*BASE, "--trials", "1", "--objects", "cable", "--out", str(out)]) == 1  # neither flag
+    assert "--overwrite to replace it" in capsys.readouterr().err
+    doc = json.loads(before)
+    doc["environment"]["mujoco"] = "0.0"  # a document from another MuJoCo: its physics is not this one's
+    out.write_text(json.dumps({**doc, "config": {**doc["config"], "sim": {"engine": "mujoco"}}}))
+    assert main([*BASE, "--trials", "2", "--objects", "cable", "--out", str(out), "--resume", "--engine", "mujoco"]) == 1
+    assert "environment.mujoco" in capsys.readouterr().err
+    out.write_text(before)
+    assert main([*BASE, "--trials", "1", "--objects", "cable", "--out", str(out), "--overwrite"]) == 0
+    assert json.loads(out.read_text())["overall"]["n"] == 1
 
 
 def test_the_model_is_matched_by_its_fingerprint(tmp_path, caplog):
@@ -116,6 +136,8 @@ def test_the_model_is_matched_by_its_fingerprint(tmp_path, caplog):
     assert "matched by path only" in caplog.text
     with pytest.raises(InputError, match="model.path"):
         reusable_trials(doc, config, other, plan)
+    with pytest.raises(InputError, match="cannot be fingerprinted"):
+        reusable_trials(doc, config, Path("ws://localhost:8765"), plan)  # a policy server
     assert reusable_trials(tmp_path / "absent.json", config, model, plan) == []
     doc.write_text("{not json")
     with pytest.raises(InputError, match="readable"):

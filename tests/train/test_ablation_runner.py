@@ -83,22 +83,23 @@ def test_run_plan_skips_finished_steps_and_names_a_failing_one(tmp_path):
     assert "done already" in logs[0]
 
 
-def test_an_evaluation_step_is_done_only_with_all_its_trials(tmp_path, capsys):
-    """An evaluation document short of the planned trials (a smaller --trials, an interrupted run) is
-    not done: the step reruns with --resume and keeps what it has; --force deletes it first."""
+def test_an_evaluation_step_always_runs_and_resumes_from_its_document(tmp_path, capsys):
+    """An evaluation step is never skipped for its output's presence: it runs `vitac eval --resume`,
+    which runs only the trials the document lacks and checks the model and settings that made it;
+    --force deletes the document first. Other steps are skipped when their output exists."""
     assert main(["--dry-run", "--out", str(tmp_path), "--trials", "3", "--objects", "cable,towel",
                  "--variants", "ours"]) == 0
     assert "--resume" in capsys.readouterr().out.splitlines()[-1]
-    step = [s for s in plan_ablation(tmp_path, variants="ours", objects="cable,towel", trials=3).steps
-            if s.name == "eval:ours"][0]
-    assert step.trials == 6 and not step.done()
+    steps = {s.name: s for s in plan_ablation(tmp_path, variants="ours", objects="cable,towel", trials=3).steps}
+    step = steps["eval:ours"]
+    assert step.resumes and not steps["export:ours"].resumes
     step.output.parent.mkdir(parents=True)
-    for n, complete, done in ((4, True, False), (6, False, False), (6, True, True)):
-        step.output.write_text(json.dumps({**_doc(2, n), "complete": complete}))
-        assert step.done() is done, (n, complete)
-    step.output.write_text(json.dumps(_doc(2, 6)))  # a document from before "complete" was written
-    assert step.done()
-    plan = AblationPlan(tmp_path, (), (Step("eval:x", ("report", str(tmp_path / "missing")), step.output, 6),), {})
+    step.output.write_text(json.dumps({**_doc(2, 6), "complete": True}))
+    assert not step.done()
+    plan = AblationPlan(tmp_path, (), (Step("eval:x", ("report", str(tmp_path / "missing")), step.output, True),), {})
+    with pytest.raises(AblationError):
+        run_plan(plan, log=lambda m: None)
+    assert step.output.exists()  # ran (and failed) without --force: the document stays
     with pytest.raises(AblationError):
         run_plan(plan, force=True, log=lambda m: None)
     assert not step.output.exists()

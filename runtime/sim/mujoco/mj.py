@@ -9,6 +9,7 @@ change after the import, so a failure to render names both fixes).
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
 from vitac.runtime.errors import SimError
@@ -33,12 +34,11 @@ def load_mujoco() -> Any:
     return mujoco
 
 
-def _release_context() -> None:
-    """Unbind this thread's current EGL context (other backends: nothing to do)."""
-    if os.environ.get("MUJOCO_GL") != "egl":
+def _release_context(renderer: Any) -> None:
+    """Unbind ``renderer``'s EGL context from this thread (other backends: nothing to do)."""
+    egl = sys.modules.get("mujoco.egl")  # imported by mujoco when it chose the EGL backend
+    if egl is None or not isinstance(getattr(renderer, "_gl_context", None), egl.GLContext):
         return
-    import mujoco.egl as egl
-
     if egl.EGL_DISPLAY is not None:
         egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_CONTEXT)
 
@@ -64,13 +64,13 @@ def make_renderer(model: Any, height: int, width: int) -> Any:
 
             def __init__(self, *args: Any, **kwargs: Any) -> None:
                 super().__init__(*args, **kwargs)
-                _release_context()
+                _release_context(self)
 
             def render(self, *, out: Any = None) -> Any:
                 try:
                     return super().render(out=out)
                 finally:
-                    _release_context()
+                    _release_context(self)
 
             def close(self) -> None:
                 try:

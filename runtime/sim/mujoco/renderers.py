@@ -41,6 +41,10 @@ RGB_SENTINEL = 0xA5
 class RendererPool:
     """The renderers of one compiled model, keyed by (thread, camera role, height, width).
 
+    One lock covers making, using and closing them, so :meth:`close` waits for a frame in
+    progress on another thread. A renderer of a thread that has ended is closed when the next
+    renderer is made (a daemon runs each trace in a new thread; its environment lives on).
+
     Args:
         model: the ``mujoco.MjModel`` they render.
         retries: renders again after a frame that was not read back, before failing.
@@ -49,39 +53,43 @@ class RendererPool:
     def __init__(self, model: Any, retries: int = 2):
         self.model, self.retries = model, int(retries)
         self._renderers: dict[tuple[int, str, int, int], Any] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self.closed = False
         self.rerenders = 0  # frames rendered again (the read-back check); see the module docstring
 
-    def renderer(self, name: str, height: int, width: int) -> Any:
-        """This thread's renderer for ``name`` at ``height`` x ``width`` [px] (made on first use).
-
-        Raises:
-            SimError: the pool is closed; no offscreen OpenGL context.
-        """
+    def _renderer(self, name: str, height: int, width: int) -> Any:
+        """This thread's renderer (made on first use); called with the lock held."""
+        if self.closed:
+            raise SimError(f"cannot render the {name!r} camera: the MuJoCo environment is closed")
         key = (threading.get_ident(), name, int(height), int(width))
-        with self._lock:
-            if self.closed:
-                raise SimError(f"cannot render the {name!r} camera: the MuJoCo environment is closed")
-            if key not in self._renderers:
-                self._renderers[key] = make_renderer(self.model, height, width)
-            return self._renderers[key]
+        if key not in self._renderers:
+            alive = {t.ident for t in threading.enumerate()}
+            for old in [k for k in self._renderers if k[0] not in alive]:
+                self._renderers.pop(old).close()  # released after its last frame: closable from here
+            self._renderers[key] = make_renderer(self.model, height, width)
+        return self._renderers[key]
 
     def rgb(self, data: Any, camera: str, height: int, width: int, option: Any = None) -> np.ndarray:
-        """RGB uint8 (height, width, 3) of ``camera`` in the state ``data``."""
-        r = self.renderer(camera, height, width)
-        return self._checked(r, data, camera, option, np.uint8, (height, width, 3), RGB_SENTINEL,
-                             lambda out: bool((out == RGB_SENTINEL).all()))
+        """RGB uint8 (height, width, 3) of ``camera`` in the state ``data``.
+
+        Raises:
+            SimError: the pool is closed; no offscreen OpenGL context; no read-back in ``retries + 1`` tries.
+        """
+        with self._lock:
+            r = self._renderer(camera, height, width)
+            return self._checked(r, data, camera, option, np.uint8, (height, width, 3), RGB_SENTINEL,
+                                 lambda out: bool((out == RGB_SENTINEL).all()))
 
     def depth(self, data: Any, camera: str, height: int, width: int, option: Any = None) -> np.ndarray:
-        """Depth float32 (height, width) [m] along ``camera``'s axis in the state ``data``."""
-        r = self.renderer(camera, height, width)
-        r.enable_depth_rendering()
-        try:
-            return self._checked(r, data, camera, option, np.float32, (height, width), np.nan,
-                                 lambda out: bool(np.isnan(out).any()))
-        finally:
-            r.disable_depth_rendering()
+        """Depth float32 (height, width) [m] along ``camera``'s axis in the state ``data`` (errors as :meth:`rgb`)."""
+        with self._lock:
+            r = self._renderer(camera, height, width)
+            r.enable_depth_rendering()
+            try:
+                return self._checked(r, data, camera, option, np.float32, (height, width), np.nan,
+                                     lambda out: bool(np.isnan(out).any()))
+            finally:
+                r.disable_depth_rendering()
 
     def _checked(self, r: Any, data: Any, camera: str, option: Any, dtype: Any, shape: tuple[int, ...],
                  sentinel: float, unread) -> np.ndarray:
@@ -98,8 +106,8 @@ class RendererPool:
                        f"sentinel: no current OpenGL context?) with MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}")
 
     def close(self) -> None:
-        """Free every renderer now; idempotent. Rendering afterwards is a SimError."""
+        """Free every renderer now (after a frame in progress); idempotent. Rendering afterwards is a SimError."""
         with self._lock:
             renderers, self._renderers, self.closed = list(self._renderers.values()), {}, True
-        for r in renderers:
-            r.close()  # make_renderer's close never raises (a context current in a live thread stays)
+            for r in renderers:
+                r.close()  # make_renderer's close never raises

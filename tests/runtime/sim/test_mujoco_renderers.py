@@ -82,8 +82,33 @@ def test_a_frame_never_read_back_is_rendered_again_then_an_error(scene, caplog, 
     pool._renderers[key] = _Unread(real, misses=3)
     with pytest.raises(SimError, match=r"no 'c' image in 3 tries.*MUJOCO_GL"):
         getattr(pool, kind)(d, "c", 30, 40)
-    assert RGB_SENTINEL not in np.unique(good) or kind == "depth" or not (good == RGB_SENTINEL).all()
     real.close()
+
+
+def test_an_ended_threads_renderer_is_closed_when_the_next_is_made(scene):
+    """A daemon traces each run in a new thread: the renderers of threads that ended do not pile up."""
+    m, d = scene
+    pool = RendererPool(m)
+    made = []
+    for _ in range(3):
+        worker = threading.Thread(target=lambda: made.append(pool.rgb(d, "c", 30, 40)))
+        worker.start()
+        worker.join()
+    assert len(made) == 3 and len(pool._renderers) == 1  # only the last thread's
+    first = RendererPool(m)
+    first.rgb(d, "c", 30, 40)
+    np.testing.assert_array_equal(made[-1], first.rgb(d, "c", 30, 40))  # the same image from any renderer
+    first.close()
+    pool.close()
+
+
+def test_the_sentinel_is_not_an_image_the_scene_gives(scene):
+    """A real frame is never all RGB_SENTINEL or NaN, so the check cannot reject a good image."""
+    m, d = scene
+    pool = RendererPool(m)
+    assert not (pool.rgb(d, "c", 30, 40) == RGB_SENTINEL).all() and pool.rerenders == 0
+    assert np.isfinite(pool.depth(d, "c", 30, 40)).all() and pool.rerenders == 0
+    pool.close()
 
 
 def test_closing_the_plant_frees_the_environments_renderers():
