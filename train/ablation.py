@@ -172,6 +172,11 @@ def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], set
         if objs:
             md.append(f"- {VARIANT_LABELS.get(v, v)}: " + ", ".join(
                 f"{o} {_pct(e['success_rate'])}% ({e['counts']['success']}/{e['n']})" for o, e in objs.items()))
+    faults = [f"{VARIANT_LABELS.get(v, v)} {t['object']} #{t.get('index', '?')} ({t.get('reason', '')[:90]})"
+              for v, d in results.items() for t in d.get("trials") or [] if t.get("state") == "fault"
+              and str(t.get("stop_reason", "")).startswith("internal")]
+    if faults:  # counted by where they stopped, but the simulator failed, not the policy
+        md.append("- ended by an internal fault (counted by where the run stopped): " + "; ".join(faults))
     written = {"table": out / "table.md", "results": out / "results.json"}
     _atomic_write(written["table"], "\n".join(md) + "\n")
     doc = {"settings": s, "variants": {v: {"label": VARIANT_LABELS.get(v, v), "overall": d["overall"],

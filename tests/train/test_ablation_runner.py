@@ -131,6 +131,10 @@ def test_outputs_hold_the_table_results_and_figure(tmp_path):
     assert "| w/o Tactile | 8 | 3 | 3 | 0 | 2 | 0.25 |" in table
     assert doc["paired_with_ours"]["no_tactile"]["a_only"] == 3
     assert format_ablation_table(results).splitlines()[0].startswith("| Methods | Success rate (Wilson 95% CI)")
+    assert "internal fault" not in table
+    results["ours"]["trials"][7].update(state="fault", stop_reason="internal", reason="internal: InputError: depth_m")
+    table = Path(write_outputs(tmp_path, results, plot=False)["table"]).read_text()
+    assert "ended by an internal fault (counted by where the run stopped): Ours cable #? (internal: InputError" in table
 
 
 def test_a_variant_evaluated_on_other_scenes_is_named_not_fatal(tmp_path):
