@@ -3,14 +3,18 @@
 An OpenGL context is current in one thread at a time, so each thread that renders gets its
 own ``mujoco.Renderer`` per camera role and image size (:func:`~vitac.runtime.sim.mujoco.mj.make_renderer`).
 
-Two defences against a frame that was never read back:
+Defences against a frame that was never read back (docs/simulator-mujoco.md, "Session 15"):
 
+- **Released after every frame** (:func:`~vitac.runtime.sim.mujoco.mj.make_renderer`): with
+  EGL a context stays bound to the thread that last made it current, even after that thread
+  has ended, and then no other thread can free it (``EGL_BAD_ACCESS``). Every evaluation trial
+  renders in its own thread, so each trial's renderers used to leak.
 - **Closed deterministically.** :meth:`RendererPool.close` frees every renderer (the
   environment's ``close``, at the end of an evaluation trial or a collected episode). Left to
   the garbage collector (an environment holds reference cycles), a renderer is freed at an
   arbitrary moment from whichever thread triggers a collection, possibly in the middle of
-  another renderer's frame; switching contexts there is the suspected cause of the one
-  evaluation trial (in about 300, session 14) whose tactile depth held 278 NaN pixels.
+  another renderer's frame. These leaked, collector-freed contexts are the suspected cause of
+  the two evaluation trials (in 300, sessions 14-15) whose tactile depth held NaN pixels.
 - **Read-back checked.** Each image is rendered into a buffer pre-filled with a sentinel (NaN
   for depth [m], a fixed byte for RGB). ``glReadPixels`` writes all of it or, with no current
   context, nothing: a depth map with any NaN, or an RGB image still bitwise the sentinel, is
