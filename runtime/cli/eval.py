@@ -94,8 +94,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--model", "no model with --policy expert (the scripted expert needs none)", str(args.model))
     if args.resume and args.overwrite:
         raise InputError("--resume/--overwrite", "one of them (extend the file, or replace it)", "both")
-    if args.resume and args.out is None:
-        raise InputError("--resume", "--out FILE (the document to resume and extend)", "no --out")
     if args.plot is not None and args.plot.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
         raise InputError("--plot", "a .png, .pdf, .svg or .jpg file", str(args.plot))
     controller: dict = {}

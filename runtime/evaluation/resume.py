@@ -152,7 +152,10 @@ def reusable_trials(path: str | Path, config: dict[str, Any], model: Path | None
         except (KeyError, TypeError, ValueError):
             raise InputError(f"--resume {path}: trials[{n}]", "a trial with object, index and seed",
                              repr(trial)[:200]) from None
-        (reused if key in wanted else outside).append(trial if key in wanted else key)
+        if key in wanted:
+            reused.append(trial)
+        else:
+            outside.append(key)
     if outside:
         shown = ", ".join(f"{o} #{i}" for o, i, _ in outside[:4]) + (" ..." if len(outside) > 4 else "")
         raise InputError(f"--resume {path}", "trials within this plan's objects and --trials (a document is "
