@@ -14,13 +14,13 @@ Rerun (:mod:`vitac.runtime.viewer.episode_log`, docs/viewer.md).
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
+from vitac.runtime.atomic_files import write_bytes_atomic
 from vitac.runtime.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -158,12 +158,7 @@ def write_image_atomic(path: str | Path, rgb: np.ndarray) -> Path:
     ok, buf = cv2.imencode(path.suffix or ".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     if not ok:
         raise InputError("out", "an image file name OpenCV can write (.png, .jpg)", str(path))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(buf.tobytes())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_bytes_atomic(path, buf.tobytes())
     return path
 
 

@@ -44,6 +44,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from vitac.runtime.atomic_files import write_text_atomic
 from vitac.runtime.errors import InputError, VitacError
 from vitac.runtime.evaluation.paired import format_paired_table, paired_against
 from vitac.train.ablation_plan import VARIANT_LABELS, VARIANTS, AblationPlan, Step, plan_ablation
@@ -126,9 +127,7 @@ _ENGINE_NOTE = {
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
 
 
 def write_outputs(out: str | Path, results: Mapping[str, Mapping[str, Any]], settings: Mapping[str, Any] | None = None,

@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from vitac.runtime.atomic_files import write_bytes_atomic
 from vitac.runtime.bench import BenchOptions, BenchReport, summarise, time_calls
 from vitac.runtime.benches.synthetic_tactile import band_centre_line_midpoint, wrap_axis_angle
 from vitac.runtime.contact import ContactExtractor
@@ -186,11 +186,7 @@ def save_figure(path: str | Path, size: int = 480) -> Path:
     ok, png = cv2.imencode(".png", np.hstack(tiles))
     if not ok:
         raise OSError(f"cannot encode {path} as PNG")
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(png.tobytes())
-    os.replace(tmp, path)
-    return path
+    return write_bytes_atomic(path, png.tobytes())
 
 
 if __name__ == "__main__":

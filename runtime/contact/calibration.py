@@ -27,12 +27,12 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from vitac.runtime.atomic_files import atomic_output
 from vitac.runtime.errors import ConfigError, InputError, describe_array
 
 __all__ = ["SensorCalibration", "CALIBRATION_SCHEMA", "SIGNAL_SIGMA_PX", "smooth_signal"]
@@ -142,13 +142,9 @@ class SensorCalibration:
         path = Path(path)
         header = {"schema": CALIBRATION_SCHEMA, "sensor_id": self.sensor_id, "working_size_px": self.working_size_px,
                   "frames": self.frames, "created": self.created, "image_shape": list(self.image_shape)}
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
+        with atomic_output(path) as f:
             np.savez_compressed(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8),
                                 reference=self.reference, noise=self.noise, valid=self.valid)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
         return path
 
     @classmethod

@@ -25,6 +25,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from vitac.runtime.atomic_files import write_text_atomic
 from vitac.runtime.episode.reader import Episode
 from vitac.runtime.episode.schema import EPISODE_SUFFIXES
 from vitac.runtime.errors import EpisodeError, VitacError
@@ -141,17 +142,12 @@ def _load(directory: Path) -> dict[str, dict[str, Any]]:
 
 def _save(directory: Path, entries: dict[str, dict[str, Any]]) -> None:
     """Write the index atomically; a read-only or full directory only costs the cache."""
-    tmp = directory / f".{INDEX_NAME}.{os.getpid()}.{threading.get_ident()}.tmp"
     try:
-        tmp.write_text(json.dumps({"version": INDEX_VERSION, "entries": entries}, separators=(",", ":"),
-                                  allow_nan=True, default=str))  # outcomes may hold NaN; Python reads it back
-        os.replace(tmp, directory / INDEX_NAME)
+        write_text_atomic(directory / INDEX_NAME, json.dumps(
+            {"version": INDEX_VERSION, "entries": entries}, separators=(",", ":"),
+            allow_nan=True, default=str), durable=False)  # outcomes may hold NaN; Python reads it back
         _memo[directory] = (_stamp((directory / INDEX_NAME).stat()), dict(entries))
-    except (OSError, ValueError) as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+    except (OSError, ValueError) as exc:  # the helper removed its temporary file
         log.debug("episode index of %s not written: %s", directory, exc)
 
 

@@ -13,11 +13,11 @@ imported lazily and a missing install raises :class:`PlotUnavailable` saying
 """
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from vitac.runtime.atomic_files import write_bytes_atomic
 from vitac.runtime.errors import InputError, VitacError
 
 __all__ = ["PlotUnavailable", "plot_outcomes", "groups_from_table"]
@@ -122,11 +122,9 @@ def plot_outcomes(groups: Mapping[str, Mapping[str, Any]], path: str | Path, tit
         ax.grid(axis="y", alpha=0.3)
     if title:
         fig.suptitle(title)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
     try:
-        fig.savefig(tmp, dpi=120)
+        write_bytes_atomic(path, lambda f: fig.savefig(f, format=path.suffix[1:].lower() or "png", dpi=120),
+                           make_parents=True)
     finally:
         plt.close(fig)
-    os.replace(tmp, path)
     return path

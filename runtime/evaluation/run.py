@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from vitac.runtime.atomic_files import write_text_atomic
 from vitac.runtime.errors import ControllerError, InputError
 from vitac.runtime.evaluation.config import EvalConfig, resolve_model
 from vitac.runtime.evaluation.outcome import Outcome, TrialResult
@@ -282,12 +283,8 @@ def run_evaluation(config: EvalConfig, progress: bool = True,
 
 
 def _write_document(path: str | Path, result: EvalResult, complete: bool) -> None:
-    """``result``'s document at ``path`` with ``complete``, written atomically (temporary file, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    tmp.write_text(json.dumps({**result.to_dict(), "complete": complete}, indent=1))
-    os.replace(tmp, path)
+    """``result``'s document at ``path`` with ``complete``, written atomically and fsynced (a checkpoint)."""
+    write_text_atomic(path, json.dumps({**result.to_dict(), "complete": complete}, indent=1), make_parents=True)
 
 
 def _running_rate(results: Sequence[dict[str, Any] | None]) -> str:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vitac.runtime.atomic_files import write_text_atomic
 from vitac.runtime.errors import ControllerError, InputError, describe_array
 
 __all__ = ["LeaderError", "LeaderState", "Feedback", "FEEDBACK_PATTERNS", "JointCalibration", "Leader"]
@@ -127,10 +128,7 @@ class JointCalibration:
 
     def save(self, path: str | Path) -> None:
         """Write as JSON (atomically)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({"sign": self.sign.tolist(), "offset_rad": self.offset.tolist()}, indent=1))
-        tmp.replace(path)
+        write_text_atomic(path, json.dumps({"sign": self.sign.tolist(), "offset_rad": self.offset.tolist()}, indent=1))
 
     @classmethod
     def load(cls, path: str | Path) -> "JointCalibration":
