@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -32,7 +32,7 @@ from vitac.runtime.spaces import STATE_DIM, element_names
 __all__ = [
     "SCHEMA_VERSION", "KNOWN_SCHEMAS", "SCHEMA_KEY", "METADATA_KEY", "CAMERA_NAMES",
     "MetadataError", "UnknownSchemaError", "CameraMetadata", "NormalisationStats", "CodeVersion",
-    "QuantizationInfo", "ExportInfo", "ModelMetadata", "parse_metadata_props", "metadata_props", "OnnxHeader",
+    "QuantizationInfo", "ExportInfo", "StopRule", "ModelMetadata", "parse_metadata_props", "metadata_props", "OnnxHeader",
     "read_onnx_header",
 ]
 
@@ -212,6 +212,40 @@ class ExportInfo(_Doc):
     quantization: QuantizationInfo | None = None
 
 
+class StopRule(_Doc):
+    """The stop-rule settings a model was calibrated with (docs/controller.md, "The model's stop rule").
+
+    The completion threshold and the tactile end's gate belong to a policy, not to a robot: the
+    gate must sit above what the head reads on a hem lifting off the gel and below what it
+    reads at an unseen object's end (docs/simulator-mujoco.md, session 13), and each training
+    puts those elsewhere. A model that carries them is deployed with them: the controller
+    takes each one unless the run's own configuration sets that field (then the configuration
+    wins: ``--set tactile_end_gate=null`` turns the model's gate off). Written by
+    ``vitac model stop-rule MODEL --set ...``, which edits only this entry.
+
+    Attributes:
+        completion_threshold: predicted completion ``Î`` that counts as done, in (0, 1]
+            (None: the controller's default, 0.985).
+        tactile_end_gate: ``Î`` from which a free end seen in the pad ends the trace, in [0, 1]
+            (None: the paper's rule, completion only).
+        tactile_end_margin: how far ahead of the pad centre that end may be, a fraction of the
+            tactile image width in [-0.5, 0.5] (None: the controller's 0.33).
+        calibrated_on: how the values were chosen, free text (e.g. the evaluation that set them).
+    """
+
+    completion_threshold: float | None = Field(None, gt=0.0, le=1.0, allow_inf_nan=False)
+    tactile_end_gate: float | None = Field(None, ge=0.0, le=1.0, allow_inf_nan=False)
+    tactile_end_margin: float | None = Field(None, ge=-0.5, le=0.5, allow_inf_nan=False)
+    calibrated_on: str | None = None
+
+    #: the fields that are controller settings (:class:`~vitac.runtime.control.config.ControllerConfig`).
+    SETTINGS: ClassVar[tuple[str, ...]] = ("completion_threshold", "tactile_end_gate", "tactile_end_margin")
+
+    def settings(self) -> dict[str, float]:
+        """The controller settings this rule gives (the fields that are not None)."""
+        return {k: getattr(self, k) for k in self.SETTINGS if getattr(self, k) is not None}
+
+
 class ModelMetadata(_Doc):
     """The ``vitac_metadata`` JSON document (schema ``vitac-policy/1``).
 
@@ -229,6 +263,8 @@ class ModelMetadata(_Doc):
         dataset_fingerprint: hash of the training episode set (None if unknown).
         code_version: what produced the model.
         export: how it was exported.
+        stop_rule: the stop-rule settings the model was calibrated with (:class:`StopRule`;
+            None: the controller's own; added within ``vitac-policy/1``, older runtimes ignore it).
     """
 
     fps: float = Field(gt=0, le=MAX_FPS, allow_inf_nan=False)
@@ -243,6 +279,7 @@ class ModelMetadata(_Doc):
     dataset_fingerprint: str | None
     code_version: CodeVersion
     export: ExportInfo
+    stop_rule: StopRule | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> "ModelMetadata":

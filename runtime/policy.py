@@ -239,6 +239,7 @@ class OnnxPolicy(Policy):
         self.state_space = metadata.state_space
         self.chunk_size = metadata.chunk_size
         self.fps = metadata.fps
+        self.stop_rule = metadata.stop_rule
         self.state_names: tuple[str, ...] = tuple(metadata.state_names)
         self.action_names: tuple[str, ...] = tuple(metadata.action_names)
         self.preprocessing: dict[str, ImagePreprocessing] = {

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,9 @@ class Policy(abc.ABC):
     chunk_size: int = 60
     #: control rate the policy was trained at [Hz].
     fps: float = 30.0
+    #: the stop-rule settings the model carries (a :class:`~vitac.runtime.model_metadata.StopRule`),
+    #: which the controller uses unless its configuration sets them; None: the controller's own.
+    stop_rule: Any = None
 
     @abc.abstractmethod
     def predict(self, state: np.ndarray, top: np.ndarray, tactile: np.ndarray) -> PolicyOutput:

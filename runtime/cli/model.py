@@ -1,9 +1,13 @@
-"""``vitac model info MODEL.onnx [--json]``: print an exported model's metadata (torch-free).
+"""``vitac model info MODEL.onnx [--json]`` and ``vitac model stop-rule MODEL.onnx [--set K=V ...]`` (torch-free).
 
-Reads the file's top level only (no inference session, no ``onnx`` package), validates the
-schema and the ``vitac_metadata`` document like the runtime does, and prints it as a table,
+``info`` reads the file's top level only (no inference session, no ``onnx`` package), validates
+the schema and the ``vitac_metadata`` document like the runtime does, and prints it as a table,
 or with ``--json`` as one JSON document on stdout:
 ``{"path", "schema", "ir_version", "opsets", "producer", "size_bytes", "metadata"}``.
+
+``stop-rule`` prints the stop rule the model carries (:class:`~vitac.runtime.model_metadata.StopRule`)
+or, with ``--set`` / ``--clear``, writes it into the file (or ``--out``), atomically; the
+controller then uses it unless its configuration sets the field (docs/controller.md).
 """
 from __future__ import annotations
 
@@ -12,7 +16,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from vitac.runtime.model_metadata import SCHEMA_KEY, ModelMetadata
+from vitac.runtime.errors import InputError
+from vitac.runtime.model_metadata import SCHEMA_KEY, ModelMetadata, StopRule
 from vitac.runtime.policy import load_model_metadata
 
 __all__ = ["add_arguments", "run", "info_document", "info_table"]
@@ -23,6 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     info = sub.add_parser("info", help="print the metadata of an exported ONNX model")
     info.add_argument("model", type=Path, help="the .onnx file written by `vitac export`")
     info.add_argument("--json", action="store_true", help="one JSON document on stdout")
+    rule = sub.add_parser("stop-rule", help="print or set the stop rule an exported model carries")
+    rule.add_argument("model", type=Path, help="the .onnx file written by `vitac export`")
+    rule.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
+                      help=f"one of {', '.join(StopRule.SETTINGS)} (a number, or null to drop it), e.g. "
+                           "tactile_end_gate=0.8; the other fields are kept")
+    rule.add_argument("--note", default=None, help="how the values were chosen (stored as calibrated_on)")
+    rule.add_argument("--clear", action="store_true", help="remove the stop rule")
+    rule.add_argument("--out", type=Path, default=None, help="write a copy here instead of changing MODEL")
 
 
 def info_document(path: Path) -> dict[str, Any]:
@@ -75,6 +88,7 @@ def info_table(doc: dict[str, Any]) -> str:
         ("fps [Hz]", _fmt(md.fps)),
         ("chunk_size", str(md.chunk_size)),
         ("state_space", md.state_space),
+        ("stop rule", _describe_rule(md.stop_rule)),
     ]
     for cam, c in md.cameras.items():
         pre = c.preprocessing
@@ -101,7 +115,66 @@ def info_table(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def parse_stop_settings(settings: list[str], current: StopRule | None, note: str | None) -> StopRule:
+    """``KEY=VALUE`` strings over ``current``'s fields (``null`` drops one).
+
+    Raises:
+        InputError: a malformed entry, an unknown key or a value that is not a number.
+        pydantic.ValidationError: a value out of its field's range.
+    """
+    fields = current.model_dump() if current is not None else {}
+    for item in settings:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep:
+            raise InputError("--set", "KEY=VALUE", repr(item))
+        if key not in StopRule.SETTINGS:
+            raise InputError("--set", f"a key among {', '.join(StopRule.SETTINGS)}", repr(key))
+        if value.strip().lower() in ("null", "none", ""):
+            fields[key] = None
+            continue
+        try:
+            fields[key] = float(value)
+        except ValueError:
+            raise InputError(f"--set {key}", "a number or null", repr(value)) from None
+    if note is not None:
+        fields["calibrated_on"] = note
+    return StopRule.model_validate(fields)
+
+
+def _describe_rule(rule: StopRule | None) -> str:
+    if rule is None or not rule.settings():
+        return "none (the controller's own settings)"
+    text = ", ".join(f"{k} {v:g}" for k, v in rule.settings().items())
+    return text + (f" ({rule.calibrated_on})" if rule.calibrated_on else "")
+
+
+def _run_stop_rule(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from vitac.runtime.model_stop_rule import write_stop_rule
+    from vitac.runtime.policy import load_model_metadata
+
+    metadata, _ = load_model_metadata(args.model)
+    if not (args.settings or args.clear or args.note is not None):
+        print(_describe_rule(metadata.stop_rule))
+        return 0
+    if args.clear and args.settings:
+        raise InputError("--clear", "either --clear or --set", "both")
+    try:
+        rule = None if args.clear else parse_stop_settings(args.settings, metadata.stop_rule, args.note)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        expected = str(err["msg"]).replace("Input should be ", "a value ")
+        raise InputError(f"--set {err['loc'][0]}", expected, repr(err.get("input"))) from None
+    written = write_stop_rule(args.model, rule, args.out)
+    print(f"wrote {args.out or args.model}: stop rule {_describe_rule(written.stop_rule)}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.action == "stop-rule":
+        return _run_stop_rule(args)
     doc = info_document(args.model)
     if args.json:
         print(json.dumps(doc))

@@ -57,6 +57,8 @@ class ActionSource(abc.ABC):
         fps: the rate the source's actions are meant for [Hz].
         chunk_size: actions per chunk (1 for a source without chunks).
         episode_source: the episode's ``source`` (``deployment``; a leader: ``teleoperation``).
+        stop_rule: the stop-rule settings the source's model carries
+            (:class:`~vitac.runtime.model_metadata.StopRule`, None: none).
     """
 
     name: str = "source"
@@ -64,6 +66,7 @@ class ActionSource(abc.ABC):
     state_space: str
     fps: float
     chunk_size: int = 1
+    stop_rule: Any = None
 
     @abc.abstractmethod
     def begin(self) -> None:

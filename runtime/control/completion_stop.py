@@ -14,15 +14,57 @@ of the image width ahead of the pad centre. The head prices the end by the seen 
 unseen one resembles (docs/simulator-mujoco.md); touch sees the end itself. The gate keeps
 the cue's false sightings (a hem lifting off the gel, early in the trace) from stopping a
 run: the head need only know that the end is near, not where.
+
+**Whose settings** (:func:`stop_rule_for_run`): the threshold, the gate and the margin are
+each taken from, in order, the run's :class:`~vitac.runtime.control.config.TraceParams`
+(the threshold only), the controller configuration *when it sets that field*, the stop rule
+the model carries (:class:`~vitac.runtime.model_metadata.StopRule`, written by ``vitac model
+stop-rule``), and the configuration's default. Both the calibrated values and where each came
+from are recorded in the episode (``extra["stop_rule"]``).
 """
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from vitac.runtime.contact.free_end import FreeEnd
 from vitac.runtime.errors import ConfigError
+from vitac.runtime.model_metadata import StopRule
 
-__all__ = ["CompletionStop"]
+__all__ = ["CompletionStop", "stop_rule_for_run"]
+
+#: The stop-rule settings a model may carry and a configuration may set.
+STOP_RULE_SETTINGS = StopRule.SETTINGS
+
+
+def stop_rule_for_run(config: Any, model_rule: Any = None,
+                      run_threshold: float | None = None) -> tuple[dict[str, Any], dict[str, str]]:
+    """The stop-rule settings of one run and where each came from (module docstring, "Whose settings").
+
+    Args:
+        config: the :class:`~vitac.runtime.control.config.ControllerConfig` (its
+            ``model_fields_set`` tells a field it sets from one it defaults).
+        model_rule: the model's :class:`~vitac.runtime.model_metadata.StopRule`, or None.
+        run_threshold: the run's ``TraceParams.completion_threshold`` (None: not given).
+
+    Returns:
+        ``(values, origin)``: setting -> value, and setting -> ``"run"``, ``"config"``,
+        ``"model"`` or ``"default"``.
+    """
+    given = getattr(config, "model_fields_set", set())
+    values: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    for name in STOP_RULE_SETTINGS:
+        carried = getattr(model_rule, name, None) if model_rule is not None else None
+        if name == "completion_threshold" and run_threshold is not None:
+            values[name], origin[name] = float(run_threshold), "run"
+        elif name in given:
+            values[name], origin[name] = getattr(config, name), "config"
+        elif carried is not None:
+            values[name], origin[name] = carried, "model"
+        else:
+            values[name], origin[name] = getattr(config, name), "default"
+    return values, origin
 
 
 class CompletionStop:

@@ -70,6 +70,7 @@ class PolicySource(ActionSource):
         self.policy, self.config, self.executor = policy, config, executor
         self.name = "policy"
         self.state_space = policy.state_space
+        self.stop_rule = getattr(policy, "stop_rule", None)
         self.fps = float(fps)
         self.chunk_size = int(policy.chunk_size)
         self.sync = executor is None

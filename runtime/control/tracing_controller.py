@@ -38,6 +38,7 @@ import numpy as np
 
 from vitac.runtime.contact.extractor import ReferenceMissing
 from vitac.runtime.control.action_source import ActionSource
+from vitac.runtime.control.completion_stop import stop_rule_for_run
 from vitac.runtime.control.config import ControllerConfig, TraceParams
 from vitac.runtime.control.controller_motions import BringUpMotions
 from vitac.runtime.control.episode_recorder import EpisodeRecorder
@@ -287,6 +288,8 @@ class TracingController(BringUpMotions):
                                  "action_source": source.name}
         if params.operator:
             extra["operator"] = params.operator
+        values, origin = stop_rule_for_run(self.config, getattr(source, "stop_rule", None), params.completion_threshold)
+        extra["stop_rule"] = {"values": values, "origin": origin}
         meta_model = self.model_metadata()
         if meta_model is not None and isinstance(source, PolicySource):
             extra["model"] = {k: meta_model.get(k) for k in ("schema", "fingerprint", "code_version", "chunk_size")

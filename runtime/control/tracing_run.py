@@ -42,7 +42,7 @@ import numpy as np
 from vitac.runtime.contact import ContactExtractor
 from vitac.runtime.control.action_source import ActionSource, SourceStep
 from vitac.runtime.control.action_to_joints import ActionToJoints
-from vitac.runtime.control.completion_stop import CompletionStop
+from vitac.runtime.control.completion_stop import CompletionStop, stop_rule_for_run
 from vitac.runtime.control.config import ControllerConfig, TraceParams
 from vitac.runtime.control.episode_recorder import EpisodeRecorder
 from vitac.runtime.control.latency import EndToEndLatency
@@ -101,14 +101,15 @@ class TracingRun:
         self.dt_s = 1.0 / self.fps
         self.period_s = config.servo_period_s
         self.sync = config.inference_mode == "sync"
-        self.threshold = params.completion_threshold or config.completion_threshold
+        rule, _ = stop_rule_for_run(config, getattr(source, "stop_rule", None), params.completion_threshold)
+        self.threshold = rule["completion_threshold"]
         self.max_duration_s = params.max_duration_s or config.max_duration_s
         self.remote = servo is not None
         self.streamer: JointStreamer | ServoProcess = (servo if servo is not None
                                                        else JointStreamer(**streamer_limits(kinematics, config)))
         self.mapper = ActionToJoints(kinematics, source.state_space, self.dt_s, config)
-        self.completion_rule = CompletionStop(self.threshold, config.completion_steps, config.tactile_end_gate,
-                                              config.tactile_end_margin)
+        self.completion_rule = CompletionStop(self.threshold, config.completion_steps, rule["tactile_end_gate"],
+                                              rule["tactile_end_margin"])
         self.safety = SafetyMonitor(config, kinematics.lower, kinematics.upper, manipulability)
         self.deadlines = DeadlineMonitor(self.period_s, config)
         self.recorder = recorder
@@ -278,7 +279,7 @@ class TracingRun:
         found = free_end = None
         if contact and self.extractor is not None:  # the end only where the stop rule looks for it
             found, free_end = (self.extractor.extract_with_free_end(frames["tactile"].image)
-                               if self.config.tactile_end_gate is not None else
+                               if self.completion_rule.tactile_end_gate is not None else
                                (self.extractor.extract(frames["tactile"].image), None))
         if self.source.state_space == "joint":
             state_vec = joint_vector(state.joint_positions, state.gripper)

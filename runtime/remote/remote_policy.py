@@ -181,6 +181,7 @@ class RemotePolicy(Policy):
                                               "(metadata differ); reconnect deliberately (restart the run)")
         self.model_metadata, self.metadata = meta, dumped
         self.state_space, self.chunk_size, self.fps = meta.state_space, meta.chunk_size, meta.fps
+        self.stop_rule = meta.stop_rule
         self.state_names: tuple[str, ...] = tuple(meta.state_names)
         self.action_names: tuple[str, ...] = tuple(meta.action_names)
         self.preprocessing: dict[str, ImagePreprocessing] = {
