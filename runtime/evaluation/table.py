@@ -64,7 +64,8 @@ def evaluation_document(trials: Sequence[Mapping[str, Any]], config: EvalConfig 
 
 def model_document(model: Path | None) -> dict[str, Any] | None:
     """The model file, its SHA-256 (``sha256``, what ``vitac eval --resume`` checks) and its metadata's
-    dataset fingerprint, state space, chunk size and rate (None for the expert)."""
+    dataset fingerprint, state space, chunk size and rate, and the stop rule it carries when it carries
+    one (``stop_rule``; the controller uses it unless ``--set`` overrides a field), None for the expert."""
     model_doc = None
     if model is not None:
         model_doc = {"path": str(model)}
@@ -79,6 +80,8 @@ def model_document(model: Path | None) -> dict[str, Any] | None:
             for key in ("dataset_fingerprint", "state_space", "chunk_size", "fps"):
                 if hasattr(meta, key):
                     model_doc[key] = getattr(meta, key)
+            if getattr(meta, "stop_rule", None) is not None:
+                model_doc["stop_rule"] = meta.stop_rule.model_dump(mode="json")
         except Exception as exc:  # the table is still valid without the model's description
             log.debug("model metadata not read: %s", exc)
     return model_doc

@@ -131,7 +131,9 @@ def test_a_model_with_a_gate_stops_at_the_unseen_napkin_by_touch_and_the_episode
 
     write_stop_rule(model, StopRule(tactile_end_gate=0.7))
     plan = {"objects": ("napkin",), "trials": 1, "seed": 0, "model": model}
-    carried = run_evaluation(EvalConfig(**plan, episodes_dir=tmp_path / "ep"), progress=False).trials[0]
+    result = run_evaluation(EvalConfig(**plan, episodes_dir=tmp_path / "ep"), progress=False)
+    assert result.to_dict()["model"]["stop_rule"]["tactile_end_gate"] == 0.7     # the table says which rule ran
+    carried = result.trials[0]
     assert (carried["outcome"], carried["stop_reason"]) == ("success", "tactile_end"), carried
     with Episode.open(carried["episode"]) as ep:
         stop_rule = ep.meta.extra["stop_rule"]
