@@ -125,7 +125,6 @@ def _imprint_strip(preset_json: str, p2m: float, fabric_rows: int) -> tuple[np.n
     rng = np.random.default_rng(zlib.crc32(preset.name.encode()))
     wb = max(3, int(round(preset.width_m * p2m)))
     n_cols = int(math.ceil(preset.length_m * p2m)) + 1
-    rows = wb + (fabric_rows if preset.kind == "2d" else 0)
     period = preset.texture_period_m * p2m
     y_band = (np.arange(wb, dtype=np.float32) - (wb - 1) / 2.0)[:, None]
     x = np.arange(n_cols, dtype=np.float32)[None, :]
