@@ -84,23 +84,26 @@ sim-model: $(VENV)/.installed
 	  --json --plot runtime/assets/sim_policy_eval.png > runtime/assets/sim_policy_eval.json
 
 # The policy trained and evaluated on the MuJoCo physics engine (issue 17; docs/simulator-mujoco.md,
-# "Session 12"): the expert's successful demonstrations of the four seen objects (failed demos, the
-# ones the controller's capsule check would stop included, are set aside in $(MJ_DATA)/failed): the
-# rods at their preset lengths, the hems up to 15 % shorter (--length-jitter); `small` training with a
-# quarter of the chunk starts in each episode's first second (data.start_share); verified export;
-# 20 trials per object, seen and unseen, on MuJoCo (0.3-0.7x real time here), the controller's table
-# floor at the rods' demonstrated 21 mm (min_tcp_height_m). About 70 min on this 2-core machine
-# (sessions 11-12: collections 11 + 7 min, training 16 min, evaluation 30 min).
+# "Session 16"): the expert's successful demonstrations of the four seen objects at their preset
+# lengths (failed demos, the ones the controller's capsule check would stop included, are set aside in
+# $(MJ_DATA)/failed; session 12's hems up to 15 % shorter taught the head the towel's mean length: it
+# stopped at 0.93); `small` training with a quarter of the chunk starts in each episode's first second
+# (data.start_share); verified export; the stop rule written into the model (the tactile end from
+# Î >= 0.8: the unseen objects' ends, which the head cannot price); 20 trials per object, seen and
+# unseen, on MuJoCo (0.3-0.7x real time here), the controller's table floor at the rods' demonstrated
+# 21 mm (min_tcp_height_m). About 70 min on this 2-core machine (session 16: collections 11 + 8 min,
+# training 18 min, evaluation 30 min).
 MJ_DATA ?= data/sim-mujoco
 MJ_RUN ?= runs/sim-mujoco
 MJ_MODEL ?= runs/sim-mujoco/policy.onnx
 MJ_COLLECT = $(VENV)/bin/vitac sim collect --engine mujoco --out $(MJ_DATA) --episodes 20 --image-size 96 \
 	  --seed 100 --workers 2 --overwrite --set-aside-failures
 sim-model-mujoco: $(VENV)/.installed
-	$(MJ_COLLECT) --objects cable,shoelace
-	$(MJ_COLLECT) --objects towel,cloth --length-jitter 0.15
+	$(MJ_COLLECT) --objects cable,shoelace,towel,cloth
 	$(VENV)/bin/vitac train --data $(MJ_DATA) --config small --set data.start_share=0.25 --epochs 500 --out $(MJ_RUN) --plot
 	$(VENV)/bin/vitac export $(MJ_RUN) --out $(MJ_MODEL) --data $(MJ_DATA)
+	$(VENV)/bin/vitac model stop-rule $(MJ_MODEL) --set tactile_end_gate=0.8 \
+	  --note "tactile end from 0.8 (docs/simulator-mujoco.md, sessions 13 and 16)"
 	$(VENV)/bin/vitac eval --engine mujoco --model $(MJ_MODEL) --objects cable,shoelace,towel,cloth,rope,napkin --trials 20 --seed 0 \
 	  --set min_tcp_height_m=0.021 --workers 2 --max-duration 40 --json --plot $(MJ_RUN)/eval.png > $(MJ_RUN)/eval.json
 
