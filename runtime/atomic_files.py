@@ -44,12 +44,13 @@ def _fsync_directory(directory: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path, *, durable: bool = True) -> Iterator[BinaryIO]:
+def atomic_output(path: str | Path, *, durable: bool = True, mode: int | None = None) -> Iterator[BinaryIO]:
     """A binary file to write ``path``'s new content into; it replaces ``path`` when the block ends.
 
     If the block raises, ``path`` is untouched and the temporary file is removed. ``durable``:
     fsync the file and its directory (module docstring); False for caches that cost only time
-    to rebuild.
+    to rebuild. ``mode``: permission bits for the new file (default: the process's umask, as
+    for any new file); pass the old file's to keep them when replacing it.
 
     Example::
 
@@ -64,16 +65,19 @@ def atomic_output(path: str | Path, *, durable: bool = True) -> Iterator[BinaryI
             f.flush()
             if durable:
                 os.fsync(f.fileno())
+        if mode is not None:
+            os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # e.g. EROFS: never hide the error that got us here
+            tmp.unlink(missing_ok=True)
         raise
     if durable:
         _fsync_directory(path.parent)
 
 
 def write_bytes_atomic(path: str | Path, data: bytes | Callable[[BinaryIO], object], *,
-                       durable: bool = True, make_parents: bool = False) -> Path:
+                       durable: bool = True, make_parents: bool = False, mode: int | None = None) -> Path:
     """Replace ``path`` with ``data`` atomically (module docstring); returns ``path``.
 
     Args:
@@ -82,11 +86,12 @@ def write_bytes_atomic(path: str | Path, data: bytes | Callable[[BinaryIO], obje
             (e.g. ``lambda f: fig.savefig(f, format="png")``).
         durable: fsync the file and its directory (False: a cache).
         make_parents: create missing parent directories first.
+        mode: permission bits of the new file (:func:`atomic_output`).
     """
     path = Path(path)
     if make_parents:
         path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path, durable=durable) as f:
+    with atomic_output(path, durable=durable, mode=mode) as f:
         if callable(data):
             data(f)
         else:

@@ -68,10 +68,12 @@ def _top_level_fields(data: bytes) -> Iterator[tuple[int, int, bytes, bytes | No
 
 
 def _entry_key(payload: bytes) -> str:
+    """The entry's key; a repeated key field counts by its last value, as protobuf parsers read it."""
+    key = ""
     for number, wire, _, value in _top_level_fields(payload):
         if number == 1 and wire == 2 and value is not None:
-            return value.decode("utf-8", "replace")
-    return ""
+            key = value.decode("utf-8", "replace")
+    return key
 
 
 def replace_metadata_props(data: bytes, props: dict[str, str]) -> bytes:
@@ -91,21 +93,36 @@ def replace_metadata_props(data: bytes, props: dict[str, str]) -> bytes:
 def write_stop_rule(path: str | Path, rule: StopRule | None, out: str | Path | None = None) -> ModelMetadata:
     """Set (``rule``) or clear (None) the stop rule of the exported model ``path``; returns the new metadata.
 
-    Writes ``out`` (default: ``path`` itself), atomically, after reading the result back.
+    Writes ``out`` (default: ``path`` itself, through a symbolic link to the file it names, its
+    permission bits kept), atomically, after reading the result back. The file is read once:
+    the bytes validated are the bytes rewritten.
 
     Raises:
-        ModelFileError, UnknownSchemaError, MetadataError: ``path`` is not a readable vitac model
-            (as :func:`~vitac.runtime.policy.load_model_metadata`).
+        ModelFileError: ``path`` is missing or not ONNX, the result does not read back, or the
+            target cannot be written (names the file and the reason).
+        UnknownSchemaError, MetadataError: ``path`` is not a vitac model (as
+            :func:`~vitac.runtime.policy.load_model_metadata`).
     """
-    from vitac.runtime.policy import load_model_metadata
+    from vitac.runtime.policy import ModelFileError, load_model_metadata
 
     path = Path(path)
     metadata, _ = load_model_metadata(path)
+    source = path.resolve()
+    try:
+        original = source.read_bytes()
+        header = read_onnx_header(original)
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(path, f"cannot be read again ({exc})") from None
+    metadata = parse_metadata_props(header.metadata_props, str(path))   # these bytes, not the first read's
     updated = ModelMetadata.model_validate({**metadata.model_dump(mode="json"),
                                             "stop_rule": None if rule is None else rule.model_dump(mode="json")})
-    data = replace_metadata_props(path.read_bytes(), metadata_props(updated))
-    header = read_onnx_header(data)   # what a runtime will read back
-    if parse_metadata_props(header.metadata_props, str(out or path)) != updated:
-        raise ValueError(f"{out or path}: the rewritten metadata does not read back as written")
-    write_bytes_atomic(out if out is not None else path, data)
+    data = replace_metadata_props(original, metadata_props(updated))
+    target = Path(out) if out is not None else source
+    if parse_metadata_props(read_onnx_header(data).metadata_props, str(target)) != updated:
+        raise ModelFileError(target, "the rewritten metadata does not read back as written")
+    try:
+        mode = source.stat().st_mode & 0o7777 if out is None else None
+        write_bytes_atomic(target, data, mode=mode)
+    except OSError as exc:
+        raise ModelFileError(target, f"cannot be written ({exc.strerror or exc})") from None
     return updated

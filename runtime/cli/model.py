@@ -118,6 +118,9 @@ def info_table(doc: dict[str, Any]) -> str:
 def parse_stop_settings(settings: list[str], current: StopRule | None, note: str | None) -> StopRule:
     """``KEY=VALUE`` strings over ``current``'s fields (``null`` drops one).
 
+    ``note`` becomes ``calibrated_on``; without one, a change of values drops the old note
+    (it described the values it came with).
+
     Raises:
         InputError: a malformed entry, an unknown key or a value that is not a number.
         pydantic.ValidationError: a value out of its field's range.
@@ -139,6 +142,8 @@ def parse_stop_settings(settings: list[str], current: StopRule | None, note: str
             raise InputError(f"--set {key}", "a number or null", repr(value)) from None
     if note is not None:
         fields["calibrated_on"] = note
+    elif current is not None and any(fields.get(k) != getattr(current, k) for k in StopRule.SETTINGS):
+        fields["calibrated_on"] = None
     return StopRule.model_validate(fields)
 
 
@@ -159,8 +164,12 @@ def _run_stop_rule(args: argparse.Namespace) -> int:
     if not (args.settings or args.clear or args.note is not None):
         print(_describe_rule(metadata.stop_rule))
         return 0
-    if args.clear and args.settings:
-        raise InputError("--clear", "either --clear or --set", "both")
+    if args.clear and (args.settings or args.note is not None):
+        raise InputError("--clear", "--clear alone (it removes the values and the note)",
+                         "--clear with --set or --note")
+    if args.clear and metadata.stop_rule is None and args.out is None:
+        print(f"{args.model}: no stop rule; nothing written")
+        return 0
     try:
         rule = None if args.clear else parse_stop_settings(args.settings, metadata.stop_rule, args.note)
     except ValidationError as exc:

@@ -39,12 +39,15 @@ __all__ = ["EvalResult", "run_trial", "run_evaluation"]
 
 
 # ---------------------------------------------------------------------- one trial
-_POLICIES: dict[tuple[str, int], Any] = {}
+_POLICIES: dict[tuple, Any] = {}
 
 
 def _onnx_policy(model: Path, threads: int):
-    """One loaded OnnxPolicy per (file, threads) and process (loading costs a session build)."""
-    key = (str(Path(model).resolve()), int(threads))
+    """One loaded OnnxPolicy per (file, its version, threads) and process (loading costs a session
+    build); a file rewritten since (``vitac model stop-rule``) is loaded again."""
+    resolved = Path(model).resolve()
+    st = resolved.stat()
+    key = (str(resolved), st.st_mtime_ns, st.st_size, st.st_ino, int(threads))
     if key not in _POLICIES:
         from vitac.runtime.control.factory import load_policy
 

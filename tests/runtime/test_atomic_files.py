@@ -41,6 +41,7 @@ def test_a_missing_directory_is_an_error_unless_asked_to_make_it(tmp_path):
     assert target.read_text() == "x"
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="names open files through Linux's /proc")
 def test_durable_writes_fsync_the_file_and_the_directory(tmp_path, monkeypatch):
     synced: list[str] = []
     real_fsync = os.fsync
@@ -79,3 +80,9 @@ def test_concurrent_writers_never_share_a_temporary_file(tmp_path):
     assert errors == []
     assert json.loads(path.read_text())["i"] == 19  # whole, from one writer's last write
     assert sorted(p.name for p in tmp_path.iterdir()) == ["index.json"]
+
+
+def test_a_mode_is_set_on_the_new_file_before_it_replaces_the_old(tmp_path):
+    path = tmp_path / "model.onnx"
+    write_bytes_atomic(path, b"x", mode=0o640)
+    assert path.stat().st_mode & 0o777 == 0o640

@@ -93,9 +93,12 @@ def test_the_cli_sets_merges_and_refuses_bad_entries(model, capsys):
     from vitac.runtime.cli.model import parse_stop_settings
 
     rule = parse_stop_settings(["tactile_end_gate=0.8"], None, "seen, 25 trials")
+    assert parse_stop_settings([], rule, None) == rule                              # nothing asked, nothing changed
     rule = parse_stop_settings(["completion_threshold=0.97"], rule, None)          # merged, not replaced
     assert rule.settings() == {"completion_threshold": 0.97, "tactile_end_gate": 0.8}
-    assert rule.calibrated_on == "seen, 25 trials"
+    assert rule.calibrated_on is None          # the old note described other values
+    rule = parse_stop_settings([], rule, "seen, 25 trials")
+    assert rule.calibrated_on == "seen, 25 trials" and rule.settings()["completion_threshold"] == 0.97
     assert parse_stop_settings(["tactile_end_gate=null"], rule, None).settings() == {"completion_threshold": 0.97}
     with pytest.raises(InputError, match="a key among completion_threshold"):
         parse_stop_settings(["gate=0.8"], None, None)
@@ -140,3 +143,67 @@ def test_a_model_with_a_gate_stops_at_the_unseen_napkin_by_touch_and_the_episode
     assert stop_rule["values"]["tactile_end_gate"] == 0.7 and stop_rule["origin"]["tactile_end_gate"] == "model"
     off = run_evaluation(EvalConfig(**plan, controller={"tactile_end_gate": None}), progress=False).trials[0]
     assert off["outcome"] == "over_tracing", off
+
+
+def _entry(key: bytes, value: bytes, value_first: bool = False) -> bytes:
+    from vitac.runtime.model_stop_rule import _length_delimited
+
+    k, v = _length_delimited(1, key), _length_delimited(2, value)
+    return _length_delimited(14, v + k if value_first else k + v)
+
+
+def test_the_rewrite_keeps_foreign_entries_and_fields_and_replaces_every_vitac_entry():
+    """A synthetic ModelProto: IR version, a foreign metadata entry, the vitac schema written value
+    first, a graph after the metadata, and the document given twice (the last one counts)."""
+    from vitac.runtime.model_metadata import read_onnx_header
+    from vitac.runtime.model_stop_rule import _length_delimited, replace_metadata_props
+
+    ir = b"\x08\x08"
+    graph = _length_delimited(7, b"\x0a\x03abc")
+    data = (ir + _entry(b"author", b"lab") + _entry(b"vitac_schema", b"old", value_first=True) + graph
+            + _entry(b"vitac_metadata", b"{1}") + _entry(b"vitac_metadata", b"{2}"))
+    out = replace_metadata_props(data, {"vitac_schema": "vitac-policy/1", "vitac_metadata": "{new}"})
+    header = read_onnx_header(out)
+    assert header.metadata_props == {"author": "lab", "vitac_schema": "vitac-policy/1", "vitac_metadata": "{new}"}
+    assert out.startswith(ir + _entry(b"author", b"lab") + graph)          # the rest byte for byte, in order
+    assert out.count(b"vitac_metadata") == 1 and out.count(b"vitac_schema") == 1
+    with pytest.raises(ValueError):
+        replace_metadata_props(data[:-3], {})                               # a field running past the end
+
+
+def test_in_place_edits_follow_a_link_and_keep_the_file_mode(model, tmp_path):
+    model.chmod(0o640)
+    link = tmp_path / "current.onnx"
+    link.symlink_to(model)
+    write_stop_rule(link, StopRule(tactile_end_gate=0.8))
+    assert link.is_symlink() and link.resolve() == model.resolve()
+    assert load_model_metadata(model)[0].stop_rule.tactile_end_gate == 0.8
+    assert model.stat().st_mode & 0o777 == 0o640
+
+
+def test_an_unwritable_target_is_a_model_file_error_naming_it(model, tmp_path):
+    target = tmp_path / "missing-dir" / "copy.onnx"
+    with pytest.raises(ModelFileError, match="missing-dir.*cannot be written"):
+        write_stop_rule(model, StopRule(tactile_end_gate=0.8), out=target)
+
+
+def test_clear_alone_and_a_clear_of_nothing_writes_nothing(model):
+    import subprocess
+    import sys
+
+    before = model.stat().st_mtime_ns
+    out = subprocess.run([sys.executable, "-m", "vitac", "model", "stop-rule", str(model), "--clear"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and "nothing written" in out.stdout and model.stat().st_mtime_ns == before
+    out = subprocess.run([sys.executable, "-m", "vitac", "model", "stop-rule", str(model), "--clear", "--note", "x"],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "--clear" in out.stderr
+
+
+def test_an_evaluation_in_the_same_process_reloads_a_rewritten_model(model):
+    from vitac.runtime.evaluation.run import _onnx_policy
+
+    first = _onnx_policy(model, 1)
+    assert first.stop_rule is None and _onnx_policy(model, 1) is first     # cached while unchanged
+    write_stop_rule(model, StopRule(tactile_end_gate=0.8))
+    assert _onnx_policy(model, 1).stop_rule.tactile_end_gate == 0.8
