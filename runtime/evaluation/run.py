@@ -43,11 +43,20 @@ _POLICIES: dict[tuple, Any] = {}
 
 
 def _onnx_policy(model: Path, threads: int):
-    """One loaded OnnxPolicy per (file, its version, threads) and process (loading costs a session
-    build); a file rewritten since (``vitac model stop-rule``) is loaded again."""
-    resolved = Path(model).resolve()
-    st = resolved.stat()
-    key = (str(resolved), st.st_mtime_ns, st.st_size, st.st_ino, int(threads))
+    """One loaded policy per (file, its version, threads) and process (loading costs a session
+    build); a file rewritten since (``vitac model stop-rule``) is loaded again. A policy
+    server's address (``ws://``) is keyed by the address."""
+    from vitac.runtime.remote.address import is_remote_model
+
+    if is_remote_model(model):
+        key: tuple = (str(model), int(threads))
+    else:
+        resolved = Path(model).resolve()
+        try:
+            st = resolved.stat()
+            key = (str(resolved), st.st_mtime_ns, st.st_size, st.st_ino, int(threads))
+        except OSError:  # missing or unreadable: load_policy says so, naming the file
+            key = (str(resolved), int(threads))
     if key not in _POLICIES:
         from vitac.runtime.control.factory import load_policy
 
